@@ -1,0 +1,57 @@
+"""Physical constants of the foot-bot and its proximity sensor (MODEL.md).
+
+Units: metres, seconds, radians. Every number here comes from MODEL.md, which took it
+from the ARGoS 3 source (`footbot_proximity`, `dynamics2d`) or the authors' released
+arena and controller files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+@dataclasses.dataclass(frozen=True)
+class FootBot:
+    """Static robot and sensor constants. Hashable, so it can be a jit static argument.
+
+    Attributes:
+      radius: body radius (m).
+      axle: distance between the wheels (m); left wheel on the robot's +y side.
+      wheel_speed: speed of a wheel that is ON (m/s); `VMAX = 5` cm/s in the controller.
+      dt: control period (s), 10 ticks per second.
+      substeps: physics substeps per tick (ARGoS dynamics2d), each dt / substeps long.
+      friction: tangential speed lost per unit of normal speed removed in a contact.
+      num_sensors: proximity sensors, sensor s at angle pi/24 + s*pi/12 from the heading.
+      ray_length: sensor range from the body surface (m).
+      near_distance: below this hit distance the reading is 1.
+      reading_a, reading_b: reading = a / (d + b) for near_distance <= d <= ray_length.
+      threshold: binarisation threshold theta (bit = reading > theta, direct encoding).
+    """
+
+    radius: float = 0.085036758
+    axle: float = 0.14
+    wheel_speed: float = 0.05
+    dt: float = 0.1
+    substeps: int = 10
+    friction: float = 0.07
+    num_sensors: int = 24
+    ray_length: float = 0.1
+    near_distance: float = 0.009889556
+    reading_a: float = 0.0100527
+    reading_b: float = 0.000163144
+    threshold: float = 0.1
+
+    def sensor_angles(self) -> list[float]:
+        """Angles (rad) of the sensors relative to the heading, sensor 0 first."""
+        return [math.pi / 24 + s * math.pi / 12 for s in range(self.num_sensors)]
+
+
+FOOTBOT = FootBot()
+
+#: Number of inputs per Boolean-network node used throughout the paper.
+K_INPUTS = 3
+
+#: The paper's biases; 0.21 and 0.79 round the critical values 0.2113 and 0.7887.
+PAPER_BIASES = (0.1, 0.21, 0.5, 0.79, 0.9)
+PAPER_SIZES = (100, 1000)

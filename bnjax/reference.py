@@ -1,0 +1,149 @@
+"""A plain NumPy implementation of one robot's closed loop, small and obvious.
+
+It transcribes MODEL.md line by line in float64 with Python loops, and is the oracle the
+tests hold the JAX kernels to (sensor bits, wheel bits, fitness, poses). It is also the
+single-robot baseline of `scripts/benchmark.py`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bnjax.constants import FOOTBOT, FootBot
+
+
+class ReferenceRobot:
+    """One robot. Arguments are NumPy arrays (see `bnjax.robot.Params` for meanings).
+
+    Args:
+      inputs: int[n, 3]; tables: bool[n, 8]; outputs: (left, right) nodes.
+      boxes: float[nb, 4] rows (lo_x, lo_y, hi_x, hi_y); circles: float[nc, 3] (cx, cy, r).
+      coupling: int[S]; dual: bool; saturation: float (1.0 = off).
+      pose: (x, y, heading) start.
+    """
+
+    def __init__(self, inputs, tables, outputs, boxes, circles, coupling, dual=False, saturation=1.0,
+                 pose=(-1.25, 0.0, -math.pi / 2), bot: FootBot = FOOTBOT):
+        self.inputs = np.asarray(inputs)
+        self.tables = np.asarray(tables).astype(bool)
+        self.outputs = [int(o) for o in outputs]
+        self.boxes = np.asarray(boxes, float).reshape(-1, 4)
+        self.circles = np.asarray(circles, float).reshape(-1, 3)
+        self.coupling = [int(c) for c in coupling]
+        self.dual = bool(dual)
+        self.saturation = float(saturation)
+        self.bot = bot
+        n = self.inputs.shape[0]
+        self.nodes = np.zeros(n, np.uint8)
+        self.x, self.y, self.h = float(pose[0]), float(pose[1]), float(pose[2])
+        self.vx = self.vy = self.wb = 0.0
+        self.wheels = [0, 0]
+        self.bits = [0] * bot.num_sensors
+        self.primed = False
+
+    # --------------------------------------------------------------- sensing
+    def _ray(self, ox, oy, dx, dy):
+        best = math.inf
+        for lx, ly, hx, hy in self.boxes:
+            tmin, tmax = -math.inf, math.inf
+            for o, d, lo, hi in ((ox, dx, lx, hx), (oy, dy, ly, hy)):
+                if abs(d) < 1e-12:
+                    if not lo <= o <= hi:
+                        tmin, tmax = math.inf, -math.inf
+                else:
+                    t1, t2 = (lo - o) / d, (hi - o) / d
+                    tmin, tmax = max(tmin, min(t1, t2)), min(tmax, max(t1, t2))
+            if tmin <= tmax and tmin >= 0:
+                best = min(best, tmin)
+        for cx, cy, r in self.circles:
+            b = dx * (ox - cx) + dy * (oy - cy)
+            c = (ox - cx) ** 2 + (oy - cy) ** 2 - r * r
+            disc = b * b - c
+            if disc >= 0:
+                t0 = -b - math.sqrt(disc)
+                if t0 >= 0:
+                    best = min(best, t0)
+        return best
+
+    def readings(self):
+        bot, out = self.bot, []
+        for a in bot.sensor_angles():
+            dx, dy = math.cos(self.h + a), math.sin(self.h + a)
+            d = self._ray(self.x + bot.radius * dx, self.y + bot.radius * dy, dx, dy)
+            if d > bot.ray_length:
+                out.append(0.0)
+            elif d < bot.near_distance:
+                out.append(1.0)
+            else:
+                out.append(bot.reading_a / (d + bot.reading_b))
+        return np.array(out)
+
+    # --------------------------------------------------------------- physics
+    def _solve(self, wx, wy):
+        bot = self.bot
+        obstacles = []
+        for lx, ly, hx, hy in self.boxes:
+            px, py = min(max(self.x, lx), hx), min(max(self.y, ly), hy)
+            obstacles.append((self.x - px, self.y - py, math.hypot(self.x - px, self.y - py)))
+        for cx, cy, r in self.circles:
+            dc = math.hypot(self.x - cx, self.y - cy)
+            obstacles.append((self.x - cx, self.y - cy, dc - r, dc))
+        for ob in obstacles:
+            ex, ey, d = ob[0], ob[1], ob[2]
+            norm = ob[3] if len(ob) == 4 else d
+            if not 0 < d < bot.radius:
+                continue
+            nx, ny = ex / norm, ey / norm
+            u = wx * nx + wy * ny
+            if u < 0:
+                tx, ty = wx - u * nx, wy - u * ny
+                speed = math.hypot(tx, ty)
+                new = max(0.0, speed - bot.friction * (-u))
+                wx, wy = (tx * new / speed, ty * new / speed) if speed > 0 else (0.0, 0.0)
+        return wx, wy
+
+    def physics(self):
+        bot = self.bot
+        vl, vr = self.wheels[0] * bot.wheel_speed, self.wheels[1] * bot.wheel_speed
+        v, omega = (vl + vr) / 2, (vr - vl) / bot.axle
+        tx, ty = v * math.cos(self.h), v * math.sin(self.h)
+        dt = bot.dt / bot.substeps
+        for _ in range(bot.substeps):
+            self.x += self.vx * dt
+            self.y += self.vy * dt
+            self.h += self.wb * dt
+            self.vx, self.vy = self._solve(tx, ty)
+            self.wb = omega
+        if self.h > math.pi:
+            self.h -= 2 * math.pi
+        if self.h <= -math.pi:
+            self.h += 2 * math.pi
+
+    # --------------------------------------------------------------- one tick
+    def step(self, noise=None):
+        """One tick; noise: float[S] added to the readings (None: noise-free).
+        Returns dict(pos, heading, readings, bits, wheels, fitness)."""
+        bot = self.bot
+        if self.primed:
+            for s, node in enumerate(self.coupling):  # in sensor order: the highest wins
+                self.nodes[node] = self.bits[s]
+            x, new = self.nodes, np.zeros_like(self.nodes)
+            for i in range(len(x)):
+                a, b, c = self.inputs[i]
+                new[i] = self.tables[i, x[a] + 2 * x[b] + 4 * x[c]]
+            self.nodes = new
+            out = [self.nodes[self.outputs[0]], self.nodes[self.outputs[1]]]
+            self.wheels = [int(o == 0) if self.dual else int(o == 1) for o in out]
+        self.physics()
+        r = self.readings()
+        if noise is not None:
+            r = np.clip(r + noise, 0.0, 1.0)
+        self.bits = [int(v <= bot.threshold) if self.dual else int(v > bot.threshold) for v in r]
+        p = np.where(r > self.saturation, 1.0, r)
+        bl, br = self.wheels
+        f = (1 - p.max()) * (1 - abs(bl - br)) * (bl + br) / 2
+        self.primed = True
+        return dict(pos=(self.x, self.y), heading=self.h, readings=r, bits=list(self.bits),
+                    wheels=list(self.wheels), fitness=f)

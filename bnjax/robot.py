@@ -1,0 +1,226 @@
+"""One BN-controlled robot: its parameters, its state, one control tick and a rollout.
+
+The tick follows MODEL.md's boundary (equivalent to ARGoS's control step):
+  1. overwrite the sensor-fed nodes with the previous tick's sensor bits (highest
+     sensor wins a shared node), synchronous update, new wheel command;
+  2. physics moves the robot with that command;
+  3. the 24 readings (with noise) at the new pose, binarised for the next tick;
+  4. fitness f = (1 - p_max)(1 - |b_l - b_r|)(b_l + b_r)/2 with this tick's wheel bits.
+In a life's first tick there are no previous readings: no update, the command stays 0.
+
+Kernels are single-robot; put `jax.vmap` outside.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from bnjax import network as bn
+from bnjax import physics, sensing
+from bnjax.arena import Arena
+from bnjax.constants import FOOTBOT, FootBot
+from bnjax.network import BooleanNetwork
+
+#: Start pose of the released .argos file: (-1.25, 0) facing -90 degrees.
+START_POSE = (-1.25, 0.0, -math.pi / 2)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """What a trial holds fixed (a pytree; vmap over it for a grid).
+
+    Attributes:
+      network: the robot's Boolean network.
+      arena: the obstacles.
+      coupling: int32[S] node fed by each sensor.
+      dual: bool[] dual encoding (obstacle -> 0, wheel ON where its node is 0).
+      noise: float32[] half-width of the uniform reading noise.
+      saturation: float32[] readings above it count as 1 in p_max (1.0: off).
+    """
+
+    network: BooleanNetwork
+    arena: Arena
+    coupling: jax.Array
+    dual: jax.Array
+    noise: jax.Array
+    saturation: jax.Array
+
+
+def make_params(network, arena, coupling, dual=False, noise=0.01, saturation=1.0) -> Params:
+    """Params from Python values, checking the coupling against the network size."""
+    import numpy as np
+
+    c = np.asarray(coupling)
+    n = network.inputs.shape[-2]
+    if not isinstance(c, jax.core.Tracer) and c.size and (c.min() < 0 or c.max() >= n):
+        raise ValueError(f"coupling maps a sensor to node {int(c.max() if c.max() >= n else c.min())}; nodes are 0..{n - 1}")
+    return Params(
+        network=network,
+        arena=arena,
+        coupling=jnp.asarray(coupling, jnp.int32),
+        dual=jnp.asarray(dual, bool),
+        noise=jnp.asarray(noise, jnp.float32),
+        saturation=jnp.asarray(saturation, jnp.float32),
+    )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class State:
+    """What a tick changes (a pytree). Carried across trials: never reset in a life.
+
+    Attributes:
+      nodes: uint8[n] node values.
+      pos: float32[2] centre (m). heading: float32[] (rad, in (-pi, pi]).
+      pos_lo, heading_lo: compensation terms (the exact pose is pos + pos_lo, ...).
+      vel: float32[3] carried body velocity (vx, vy m/s; omega rad/s).
+      wheels: uint8[2] ON bits of the current command (left, right).
+      bits: uint8[S] sensor bits of the last readings (feed the next tick).
+      primed: bool[] whether a previous tick exists (false only before the first).
+      key: uint32[2] raw PRNG key data for the reading noise.
+    """
+
+    nodes: jax.Array
+    pos: jax.Array
+    pos_lo: jax.Array
+    heading: jax.Array
+    heading_lo: jax.Array
+    vel: jax.Array
+    wheels: jax.Array
+    bits: jax.Array
+    primed: jax.Array
+    key: jax.Array
+
+
+def init_state(key: jax.Array, n: int, pose=START_POSE, num_sensors: int = FOOTBOT.num_sensors) -> State:
+    """State at the start of a life: all nodes 0, standing still at `pose` (x, y, heading).
+
+    `pose` may be Python floats (split exactly into float32 hi/lo pairs) or arrays.
+    """
+    hi, lo = split_float(pose)
+    return State(
+        nodes=jnp.zeros((n,), jnp.uint8),
+        pos=hi[:2],
+        pos_lo=lo[:2],
+        heading=hi[2],
+        heading_lo=lo[2],
+        vel=jnp.zeros((3,), jnp.float32),
+        wheels=jnp.zeros((2,), jnp.uint8),
+        bits=jnp.zeros((num_sensors,), jnp.uint8),
+        primed=jnp.asarray(False),
+        key=_key_data(key),
+    )
+
+
+def split_float(values) -> tuple[jax.Array, jax.Array]:
+    """float32 (hi, lo) with hi + lo the float64 value of Python numbers (lo = 0 for arrays)."""
+    if all(isinstance(v, (int, float)) for v in values):
+        import numpy as np
+
+        v64 = np.asarray(values, np.float64)
+        hi = v64.astype(np.float32)
+        return jnp.asarray(hi), jnp.asarray((v64 - hi).astype(np.float32))
+    hi = jnp.stack([jnp.asarray(v, jnp.float32) for v in values])
+    return hi, jnp.zeros_like(hi)
+
+
+def _key_data(key):
+    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return jax.random.key_data(key)
+    return key.astype(jnp.uint32)
+
+
+class Tick(NamedTuple):
+    """What one tick records (only when a trajectory is asked for)."""
+
+    pos: jax.Array  # float32[2]
+    heading: jax.Array  # float32[]
+    readings: jax.Array  # float32[S] noisy readings
+    bits: jax.Array  # uint8[S] sensor bits
+    wheels: jax.Array  # uint8[2] wheel ON bits driving this tick
+    fitness: jax.Array  # float32[]
+
+
+def write_index(coupling: jax.Array, n: int) -> jax.Array:
+    """int32[S] scatter targets with the sensor-overwrite winner made explicit.
+
+    When several sensors feed one node, the highest-numbered sensor wins: every other
+    sensor's target is set to n (out of range, dropped by the scatter), so the scatter
+    has unique indices and is deterministic.
+    """
+    s = coupling.shape[0]
+    same = coupling[:, None] == coupling[None, :]
+    later = jnp.arange(s)[None, :] > jnp.arange(s)[:, None]
+    loses = jnp.any(same & later, axis=1)
+    return jnp.where(loses, n, coupling).astype(jnp.int32)
+
+
+def fitness_term(readings, wheels, saturation) -> jax.Array:
+    """f = (1 - p_max)(1 - |b_l - b_r|)(b_l + b_r)/2; readings > saturation count as 1."""
+    p = jnp.where(readings > saturation, 1.0, readings)
+    pmax = jnp.max(p)
+    bl = wheels[0].astype(jnp.float32)
+    br = wheels[1].astype(jnp.float32)
+    return (1.0 - pmax) * (1.0 - jnp.abs(bl - br)) * (bl + br) / 2.0
+
+
+def control(params: Params, state: State, widx: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Step 1 of a tick: overwrite, synchronous update, command -> (nodes, wheels)."""
+    net = params.network
+    x = state.nodes.at[widx].set(state.bits, mode="drop")
+    updated = bn.update(net, x)
+    nodes = jnp.where(state.primed, updated, state.nodes)
+    out = nodes[net.outputs]
+    on = jnp.where(params.dual, out == 0, out == 1).astype(jnp.uint8)
+    wheels = jnp.where(state.primed, on, state.wheels)
+    return nodes, wheels
+
+
+def tick(params: Params, state: State, widx: jax.Array | None = None, bot: FootBot = FOOTBOT):
+    """One control tick (see module doc). Returns (state, Tick)."""
+    if widx is None:
+        widx = write_index(params.coupling, state.nodes.shape[0])
+    nodes, wheels = control(params, state, widx)
+    pos, pos_lo, heading, heading_lo, vel = physics.physics_tick(
+        state.pos, state.pos_lo, state.heading, state.heading_lo, state.vel, wheels, params.arena, bot
+    )
+    key, sub = jax.random.split(jax.random.wrap_key_data(state.key))
+    r = sensing.add_noise(sub, sensing.readings(pos, heading, params.arena, bot), params.noise)
+    bits = sensing.binarise(r, params.dual, bot)
+    f = fitness_term(r, wheels, params.saturation)
+    new = State(nodes, pos, pos_lo, heading, heading_lo, vel, wheels, bits, jnp.asarray(True), jax.random.key_data(key))
+    return new, Tick(pos, heading, r, bits, wheels, f)
+
+
+@partial(jax.jit, static_argnames=("ticks", "record", "bot"))
+def rollout(params: Params, state: State, ticks: int, record: bool = False, bot: FootBot = FOOTBOT):
+    """Run `ticks` ticks with a fixed coupling (one trial) as a `lax.scan`.
+
+    Args:
+      params, state: one robot's (vmap this function for a batch).
+      ticks: T (static). record: also return the per-tick `Tick` stack (static).
+    Returns:
+      (state, fitness, trajectory): fitness is the mean of f over the T ticks (float32);
+      trajectory is a `Tick` of arrays with a leading T axis, or None.
+    """
+    return _rollout(params, state, ticks, record, bot)
+
+
+def _rollout(params: Params, state: State, ticks: int, record: bool = False, bot: FootBot = FOOTBOT):
+    widx = write_index(params.coupling, state.nodes.shape[0])
+
+    def body(carry, _):
+        st, fsum = carry
+        st, rec = tick(params, st, widx, bot)
+        return (st, fsum + rec.fitness), (rec if record else None)
+
+    (state, fsum), traj = jax.lax.scan(body, (state, jnp.float32(0.0)), None, length=ticks)
+    return state, fsum / ticks, traj

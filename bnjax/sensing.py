@@ -1,0 +1,104 @@
+"""Proximity sensing: analytic ray casts against boxes and circles, the ARGoS reading
+function, noise and binarisation (MODEL.md, "Proximity sensing").
+
+All functions are for one robot; vmap outside. Rays are broadcast over sensors x
+obstacles (no Python loop over sensors).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from bnjax.arena import Arena
+from bnjax.constants import FOOTBOT, FootBot
+
+_EPS = 1e-12
+
+
+def ray_box(origin: jax.Array, direction: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """Entering hit distance of rays on axis-aligned boxes (slab method).
+
+    Args:
+      origin: float[..., 2] ray starts; direction: float[..., 2] unit directions.
+      lo, hi: float[..., 2] box corners (broadcast against the rays).
+    Returns:
+      float[...] distance t0 >= 0 to the box surface the ray enters, or inf when the
+      ray misses, points away, or starts inside the box (an exit is not a hit).
+    """
+    small = jnp.abs(direction) < _EPS
+    safe = jnp.where(small, 1.0, direction)
+    t1 = (lo - origin) / safe
+    t2 = (hi - origin) / safe
+    inside_slab = (origin >= lo) & (origin <= hi)
+    tmin = jnp.where(small, jnp.where(inside_slab, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
+    tmax = jnp.where(small, jnp.where(inside_slab, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
+    t_enter = jnp.max(tmin, axis=-1)
+    t_exit = jnp.min(tmax, axis=-1)
+    hit = (t_enter <= t_exit) & (t_enter >= 0.0)
+    return jnp.where(hit, t_enter, jnp.inf)
+
+
+def ray_circle(origin: jax.Array, direction: jax.Array, centre: jax.Array, radius: jax.Array) -> jax.Array:
+    """Entering hit distance of rays on circles: the near root of |o + t d - c| = R.
+
+    Args:
+      origin, direction: float[..., 2] (unit directions); centre: float[..., 2];
+      radius: float[...].
+    Returns:
+      float[...] near root t0 if it is >= 0, else inf (miss, behind, or start inside).
+    """
+    oc = origin - centre
+    b = jnp.sum(direction * oc, axis=-1)
+    c = jnp.sum(oc * oc, axis=-1) - radius**2
+    disc = b * b - c
+    sq = jnp.sqrt(jnp.where(disc >= 0, disc, 0.0))
+    t0 = -b - sq
+    return jnp.where((disc >= 0) & (t0 >= 0), t0, jnp.inf)
+
+
+def ray_directions(heading: jax.Array, bot: FootBot = FOOTBOT) -> jax.Array:
+    """float32[S, 2] unit directions of the S sensor rays for a robot with `heading`."""
+    a = heading + jnp.asarray(bot.sensor_angles(), jnp.float32)
+    return jnp.stack([jnp.cos(a), jnp.sin(a)], axis=-1)
+
+
+def hit_distances(pos: jax.Array, heading: jax.Array, arena: Arena, bot: FootBot = FOOTBOT) -> jax.Array:
+    """float32[S] distance from each ray start (on the body surface) to the first
+    obstacle surface it enters; inf where nothing is entered."""
+    d = ray_directions(heading, bot)
+    o = pos + bot.radius * d  # [S, 2]
+    t = jnp.full(d.shape[:1], jnp.inf, jnp.float32)
+    if arena.num_boxes:
+        tb = ray_box(o[:, None], d[:, None], arena.box_lo[None], arena.box_hi[None])
+        t = jnp.minimum(t, tb.min(axis=-1))
+    if arena.num_circles:
+        tc = ray_circle(o[:, None], d[:, None], arena.circle_centre[None], arena.circle_radius[None])
+        t = jnp.minimum(t, tc.min(axis=-1))
+    return t
+
+
+def reading_from_distance(d: jax.Array, bot: FootBot = FOOTBOT) -> jax.Array:
+    """The ARGoS foot-bot reading for hit distance d (inf for no hit): 1 below
+    `near_distance`, a/(d + b) up to the ray length, 0 beyond."""
+    safe = jnp.where(jnp.isfinite(d), d, 1.0)
+    far = bot.reading_a / (safe + bot.reading_b)
+    r = jnp.where(d < bot.near_distance, 1.0, far)
+    return jnp.where(d <= bot.ray_length, r, 0.0).astype(jnp.float32)
+
+
+def readings(pos, heading, arena: Arena, bot: FootBot = FOOTBOT) -> jax.Array:
+    """float32[S] noise-free readings in [0, 1] at a pose."""
+    return reading_from_distance(hit_distances(pos, heading, arena, bot), bot)
+
+
+def add_noise(key: jax.Array, r: jax.Array, level) -> jax.Array:
+    """Uniform noise in [-level, level] on every reading, then clipped to [0, 1]."""
+    u = jax.random.uniform(key, r.shape, jnp.float32, -1.0, 1.0)
+    return jnp.clip(r + level * u, 0.0, 1.0)
+
+
+def binarise(r: jax.Array, dual, bot: FootBot = FOOTBOT) -> jax.Array:
+    """uint8 sensor bits: reading > theta (direct) or reading <= theta (dual)."""
+    above = r > bot.threshold
+    return jnp.where(dual, ~above, above).astype(jnp.uint8)
