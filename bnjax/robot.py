@@ -57,10 +57,12 @@ def make_params(network, arena, coupling, dual=False, noise=0.01, saturation=1.0
     """Params from Python values, checking the coupling against the network size."""
     import numpy as np
 
-    c = np.asarray(coupling)
     n = network.inputs.shape[-2]
-    if not isinstance(c, jax.core.Tracer) and c.size and (c.min() < 0 or c.max() >= n):
-        raise ValueError(f"coupling maps a sensor to node {int(c.max() if c.max() >= n else c.min())}; nodes are 0..{n - 1}")
+    if not isinstance(coupling, jax.core.Tracer):
+        c = np.asarray(coupling)
+        bad = c[(c < 0) | (c >= n)]
+        if bad.size:
+            raise ValueError(f"coupling maps a sensor to node {int(bad[0])}; nodes are 0..{n - 1}")
     return Params(
         network=network,
         arena=arena,
