@@ -176,8 +176,8 @@ def from_dict(d: dict[str, Any], source: str = "config") -> Experiment:
                       chunk_epochs=min(chunk, protocol.trials))
 
 
-def load(path: str | Path) -> Experiment:
-    """Read and validate a TOML config file."""
+def load(path: str | Path, replicas: int | None = None) -> Experiment:
+    """Read and validate a TOML config file; `replicas` overrides experiment.replicas."""
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"config file {str(path)!r} does not exist")
@@ -185,6 +185,8 @@ def load(path: str | Path) -> Experiment:
         d = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    if replicas is not None:
+        d.setdefault("experiment", {})["replicas"] = replicas
     return from_dict(d, str(path))
 
 
