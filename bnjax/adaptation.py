@@ -143,13 +143,14 @@ def init_life(key, net: BooleanNetwork, arena: Arena, protocol: Protocol, bot: F
     )
 
 
-def epoch(params: Params, life: Life, protocol: Protocol, bot: FootBot = FOOTBOT) -> tuple[Life, Trial]:
-    """One trial: test `life.candidate`, accept or reject, prepare the next candidate.
+def decide(life: Life, f: jax.Array, sim: State, net: BooleanNetwork, protocol: Protocol) -> tuple[Life, Trial]:
+    """The accept/reject step after a trial of `life.candidate` scored fitness f.
 
-    `params.coupling` is ignored (replaced by the candidate).
+    Accept when f > best (or >= with acceptance "greater_equal"): best := candidate.
+    The next candidate is the best itself after an acceptance when `protocol.retest`,
+    else a perturbation of the best (a rejected candidate is thereby reverted).
+    `sim` is the robot state after the trial.
     """
-    p = dataclasses.replace(params, coupling=life.candidate)
-    sim, f, _ = robot._rollout(p, life.sim, protocol.ticks, False, bot)
     if protocol.acceptance == "greater":
         accept = f > life.best_fitness
     else:
@@ -157,7 +158,7 @@ def epoch(params: Params, life: Life, protocol: Protocol, bot: FootBot = FOOTBOT
     best = jnp.where(accept, life.candidate, life.best)
     best_f = jnp.where(accept, f, life.best_fitness)
     key, kp = jax.random.split(jax.random.wrap_key_data(life.key))
-    perturbed, q = perturb(kp, best, params.network, protocol)
+    perturbed, q = perturb(kp, best, net, protocol)
     keep = accept & protocol.retest
     new = Life(
         sim=sim,
@@ -171,6 +172,16 @@ def epoch(params: Params, life: Life, protocol: Protocol, bot: FootBot = FOOTBOT
         last_coupling=life.candidate,
     )
     return new, Trial(f, accept, life.q, best_f)
+
+
+def epoch(params: Params, life: Life, protocol: Protocol, bot: FootBot = FOOTBOT) -> tuple[Life, Trial]:
+    """One trial: test `life.candidate` for T ticks, then `decide`.
+
+    `params.coupling` is ignored (replaced by the candidate).
+    """
+    p = dataclasses.replace(params, coupling=life.candidate)
+    sim, f, _ = robot._rollout(p, life.sim, protocol.ticks, False, bot)
+    return decide(life, f, sim, params.network, protocol)
 
 
 def live(params: Params, life: Life, protocol: Protocol, epochs: int, bot: FootBot = FOOTBOT):

@@ -106,6 +106,11 @@ def physics_tick(pos, pos_lo, heading, heading_lo, vel, wheels_on, arena: Arena,
       wrapped to (-pi, pi].
     """
     v, omega = wheel_velocities(wheels_on, bot)
+    return advance(pos, pos_lo, heading, heading_lo, vel, v, omega, arena, bot)
+
+
+def advance(pos, pos_lo, heading, heading_lo, vel, v, omega, arena: Arena, bot: FootBot = FOOTBOT):
+    """`physics_tick` for any commanded forward speed v (m/s) and turning rate omega (rad/s)."""
     target = v * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
     h_dt = jnp.float32(bot.dt / bot.substeps)
 

@@ -1,0 +1,109 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from bnjax import network as bn
+
+
+def test_truth_table_lookup():
+    # node 0 = AND(x1, x2) ignoring x3 order: index = x1 + 2*x2 + 4*x3
+    inputs = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
+    tables = np.zeros((4, 8), int)
+    tables[0] = [(j & 1) & ((j >> 1) & 1) for j in range(8)]  # x1 AND x2
+    tables[1, 4] = 1  # only index 4: x1=0, x2=0, x3=1
+    tables[2] = 1  # constant 1
+    tables[3] = [(j >> 2) & 1 for j in range(8)]  # copy x3 (= node 2)
+    net = bn.BooleanNetwork.from_arrays(inputs, tables)
+    x = jnp.array([0, 1, 1, 1], jnp.uint8)
+    # node0: x1=node1=1, x2=node2=1 -> 1; node1: inputs (0,2,3)=(0,1,1) idx 6 -> 0;
+    # node2 -> 1; node3: x3 = node2 = 1 -> 1
+    assert np.asarray(bn.update(net, x)).tolist() == [1, 0, 1, 1]
+    x = jnp.array([0, 0, 0, 1], jnp.uint8)
+    # node1: (0,0,1) idx 4 -> 1; node3: node2=0 -> 0
+    assert np.asarray(bn.update(net, x)).tolist() == [0, 1, 1, 0]
+
+
+def test_pack_unpack_roundtrip():
+    t = np.random.default_rng(0).integers(0, 2, (50, 8)).astype(bool)
+    assert (bn.unpack_tables(bn.pack_tables(t)) == t).all()
+
+
+def test_smaller_k_is_padded_exactly():
+    inputs = np.array([[1], [0]])
+    tables = np.array([[1, 0], [0, 1]])  # node0 = NOT node1, node1 = node0
+    net = bn.BooleanNetwork.from_arrays(inputs, tables, outputs=(0, 1))
+    assert np.asarray(bn.update(net, jnp.array([1, 0], jnp.uint8))).tolist() == [1, 1]
+    assert np.asarray(bn.update(net, jnp.array([0, 1], jnp.uint8))).tolist() == [0, 0]
+
+
+@pytest.fixture(scope="module")
+def many_networks():
+    keys = jax.random.split(jax.random.key(0), 40)
+    return jax.vmap(lambda k: bn.random_network(k, 200, 0.21))(keys)
+
+
+def test_generation_structure(many_networks):
+    inp = np.asarray(many_networks.inputs)
+    n = inp.shape[1]
+    assert inp.min() >= 0 and inp.max() < n
+    assert not (inp == np.arange(n)[None, :, None]).any(), "self-loop"
+    s = np.sort(inp, axis=-1)
+    assert not (s[..., 1:] == s[..., :-1]).any(), "duplicate input"
+    assert (np.asarray(many_networks.outputs) == [n - 1, n - 2]).all()
+
+
+def test_generation_bias_within_binomial_bounds(many_networks):
+    t = bn.unpack_tables(np.asarray(many_networks.tables))  # [40, 200, 8]
+    body, out = t[:, :-2], t[:, -2:]
+    lo, hi = stats.binom.interval(0.9999, body.size, 0.21)
+    assert lo <= body.sum() <= hi
+    lo, hi = stats.binom.interval(0.9999, out.size, 0.5)
+    assert lo <= out.sum() <= hi
+
+
+def test_inputs_uniform_over_other_nodes(many_networks):
+    inp = np.asarray(many_networks.inputs)[:, :10]  # first 10 nodes of 40 networks
+    counts = np.bincount(inp.ravel(), minlength=200)
+    expected = inp.size / 199  # node i never feeds itself
+    assert stats.chisquare(counts[10:], np.full(190, expected * counts[10:].sum() / (expected * 190))).pvalue > 1e-4
+
+
+@pytest.mark.parametrize("bias", [-0.1, 1.5])
+def test_bad_bias(bias):
+    with pytest.raises(ValueError, match=r"bias = .*\[0, 1\]"):
+        bn.random_network(jax.random.key(0), 10, bias)
+
+
+def test_k_too_large_and_bad_arrays():
+    with pytest.raises(ValueError, match="n = 3"):
+        bn.random_network(jax.random.key(0), 3, 0.5)
+    with pytest.raises(ValueError, match="inputs must lie in"):
+        bn.BooleanNetwork.from_arrays([[1, 2, 7], [0, 2, 3], [0, 1, 3], [0, 1, 2]], np.zeros((4, 8), int))
+    with pytest.raises(ValueError, match="tables must have shape"):
+        bn.BooleanNetwork.from_arrays([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], np.zeros((4, 4), int))
+    with pytest.raises(ValueError, match="outputs"):
+        bn.BooleanNetwork.from_arrays([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], np.zeros((4, 8), int), (0, 9))
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".json"])
+def test_save_load_roundtrip(tmp_path, suffix):
+    net = bn.random_network(jax.random.key(1), 30, 0.5)
+    bn.save_network(net, tmp_path / f"net{suffix}")
+    back = bn.load_network(tmp_path / f"net{suffix}")
+    for a, b in zip(jax.tree.leaves(net), jax.tree.leaves(back)):
+        assert np.array_equal(a, b)
+
+
+def test_to_bnet():
+    inputs = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
+    tables = np.zeros((4, 8), int)
+    tables[0, 3] = 1  # x1 & x2 & !x3  (index 3 = x1 + 2*x2)
+    tables[1] = 1
+    net = bn.BooleanNetwork.from_arrays(inputs, tables)
+    text = bn.to_bnet(net).splitlines()
+    assert text[0] == "targets, factors"
+    assert text[1] == "x0, (x1 & x2 & !x3)"
+    assert text[2] == "x1, 1"
+    assert text[3] == "x2, 0"

@@ -1,0 +1,104 @@
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from bnjax import sensing
+from bnjax.arena import make_arena, paper_arena
+from bnjax.constants import FOOTBOT
+
+R = FOOTBOT.radius
+
+
+def test_ray_wall_hit_distance():
+    arena = paper_arena()
+    x, y, h = 1.3, 0.8, 0.0
+    d = np.asarray(sensing.hit_distances(jnp.array([x, y]), jnp.float32(h), arena))
+    a = math.pi / 24  # sensor 0
+    ox = x + R * math.cos(a)
+    expected = (1.45 - ox) / math.cos(a)
+    assert d[0] == pytest.approx(expected, abs=1e-6)
+    # sensor 11 points at pi/24 + 11 pi/12 = 23 pi/24, towards -x: nothing within 0.1
+    assert d[11] > 0.1
+
+
+def test_ray_box_corner():
+    # ray from (0, 0) at 45 degrees into a box with lower-left corner (1, 1): enters at the corner
+    t = sensing.ray_box(jnp.array([0.0, 0.0]), jnp.array([1.0, 1.0]) / math.sqrt(2), jnp.array([1.0, 1.0]),
+                        jnp.array([2.0, 2.0]))
+    assert float(t) == pytest.approx(math.sqrt(2), rel=1e-6)
+    # slightly above the corner the ray enters the bottom face... a ray parallel to x above the box misses
+    t = sensing.ray_box(jnp.array([0.0, 2.5]), jnp.array([1.0, 0.0]), jnp.array([1.0, 1.0]), jnp.array([2.0, 2.0]))
+    assert not np.isfinite(float(t))
+    # axis-parallel ray inside the slab: hits the near face
+    t = sensing.ray_box(jnp.array([0.0, 1.5]), jnp.array([1.0, 0.0]), jnp.array([1.0, 1.0]), jnp.array([2.0, 2.0]))
+    assert float(t) == pytest.approx(1.0)
+
+
+def test_ray_starting_inside_box_sees_nothing():
+    t = sensing.ray_box(jnp.array([1.5, 1.5]), jnp.array([1.0, 0.0]), jnp.array([1.0, 1.0]), jnp.array([2.0, 2.0]))
+    assert not np.isfinite(float(t))
+
+
+def test_ray_circle_surface_hit():
+    # circle radius 10 at 60 along the ray, 5 off axis: hit at 60 - sqrt(100 - 25)
+    t = sensing.ray_circle(jnp.array([0.0, 0.0]), jnp.array([1.0, 0.0]), jnp.array([60.0, 5.0]), jnp.float32(10.0))
+    assert float(t) == pytest.approx(60 - math.sqrt(75), rel=1e-6)
+    # start inside the circle: no entering hit
+    t = sensing.ray_circle(jnp.array([60.0, 0.0]), jnp.array([1.0, 0.0]), jnp.array([60.0, 5.0]), jnp.float32(10.0))
+    assert not np.isfinite(float(t))
+    # behind the ray
+    t = sensing.ray_circle(jnp.array([0.0, 0.0]), jnp.array([-1.0, 0.0]), jnp.array([60.0, 5.0]), jnp.float32(10.0))
+    assert not np.isfinite(float(t))
+
+
+def test_reading_function():
+    d = jnp.array([0.005, 0.05, 0.1, 0.1001, jnp.inf])
+    r = np.asarray(sensing.reading_from_distance(d))
+    assert r[0] == 1.0
+    assert r[1] == pytest.approx(0.0100527 / (0.05 + 0.000163144), rel=1e-6)
+    assert r[2] == pytest.approx(0.1004, abs=1e-4) and r[2] > FOOTBOT.threshold
+    assert r[3] == 0.0 and r[4] == 0.0
+
+
+def test_reading_near_circle_obstacle():
+    arena = make_arena(circles=[(0.0, 0.0, 0.2)])
+    # robot at (-0.35, 0) facing +x: sensor 0 at pi/24 off-axis
+    x = -0.35
+    d = np.asarray(sensing.hit_distances(jnp.array([x, 0.0]), jnp.float32(0.0), arena))
+    a = math.pi / 24
+    o = np.array([x + R * math.cos(a), R * math.sin(a)])
+    u = np.array([math.cos(a), math.sin(a)])
+    b = u @ o
+    c = o @ o - 0.04
+    assert d[0] == pytest.approx(-b - math.sqrt(b * b - c), abs=1e-6)
+
+
+def test_dual_is_mirror_of_direct():
+    r = jnp.linspace(0, 1, 101)
+    direct = np.asarray(sensing.binarise(r, False))
+    dual = np.asarray(sensing.binarise(r, True))
+    assert (direct + dual == 1).all()
+    assert direct[10] == 0 and direct[11] == 1  # 0.1 is not above the threshold
+
+
+@given(x=st.floats(-1.4, 1.4), y=st.floats(-1.4, 1.4), h=st.floats(-math.pi, math.pi), level=st.floats(0, 0.5))
+def test_readings_in_unit_interval(x, y, h, level):
+    import jax
+
+    r = sensing.readings(jnp.array([x, y]), jnp.float32(h), paper_arena())
+    noisy = np.asarray(sensing.add_noise(jax.random.key(0), r, level))
+    assert ((noisy >= 0) & (noisy <= 1)).all()
+    assert ((np.asarray(r) >= 0) & (np.asarray(r) <= 1)).all()
+
+
+def test_bad_arena():
+    with pytest.raises(ValueError, match="box 0: size"):
+        make_arena(boxes=[(0, 0, -1.0, 1.0)])
+    with pytest.raises(ValueError, match="circle 0: radius"):
+        make_arena(circles=[(0, 0, 0.0)])
+    with pytest.raises(ValueError, match="arena sizes must be positive"):
+        paper_arena(size=-3.0)
