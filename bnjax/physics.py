@@ -37,12 +37,12 @@ def contacts(pos: jax.Array, arena: Arena) -> tuple[jax.Array, jax.Array]:
         diff = pos - closest
         d = jnp.sqrt(jnp.sum(diff * diff, axis=-1))
         ds.append(d)
-        ns.append(diff / jnp.where(d > 0, d, 1.0)[:, None])
+        ns.append(diff * (1.0 / jnp.where(d > 0, d, 1.0))[:, None])  # explicit reciprocal: see sensing.ray_box
     if arena.num_circles:
         diff = pos - arena.circle_centre
         dc = jnp.sqrt(jnp.sum(diff * diff, axis=-1))
         ds.append(dc - arena.circle_radius)
-        ns.append(diff / jnp.where(dc > 0, dc, 1.0)[:, None])
+        ns.append(diff * (1.0 / jnp.where(dc > 0, dc, 1.0))[:, None])
     return jnp.concatenate(ds), jnp.concatenate(ns)
 
 

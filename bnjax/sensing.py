@@ -27,9 +27,12 @@ def ray_box(origin: jax.Array, direction: jax.Array, lo: jax.Array, hi: jax.Arra
       ray misses, points away, or starts inside the box (an exit is not a hit).
     """
     small = jnp.abs(direction) < _EPS
-    safe = jnp.where(small, 1.0, direction)
-    t1 = (lo - origin) / safe
-    t2 = (hi - origin) / safe
+    # one explicit reciprocal: XLA may otherwise rewrite the two divisions by the same
+    # divisor into a reciprocal-multiply in some fusions and not others, which made the
+    # sharded and unsharded programs round differently (by 1 ulp)
+    inv = 1.0 / jnp.where(small, 1.0, direction)
+    t1 = (lo - origin) * inv
+    t2 = (hi - origin) * inv
     inside_slab = (origin >= lo) & (origin <= hi)
     tmin = jnp.where(small, jnp.where(inside_slab, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
     tmax = jnp.where(small, jnp.where(inside_slab, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))

@@ -1,0 +1,223 @@
+"""Speed of the full closed loop, measured side by side in one run on one machine.
+
+  (a) numpy: the plain NumPy reference (bnjax.reference), one robot, Python loops;
+  (b) numba: a hand-compiled batch loop (scripts/numba_loop.py, `prange` over robots);
+  (c) bnjax: the jitted, vmapped batch (`bnjax.rollout` under `jax.vmap`), in the default
+      deterministic mode (FMA off) and with BNJAX_CPU_FMA=1.
+
+Each measurement runs in a fresh subprocess, so compile time and peak memory (max RSS)
+belong to it alone. Throughput is the median of `--repeats` timed runs after a warm-up.
+Writes a Markdown table, a CSV, a JSON and a plot into --out.
+
+  python scripts/benchmark.py                       # R in {100, 1000, 10000, 20000}, n in {100, 1000}
+  python scripts/benchmark.py --robots 1000 --sizes 100 --quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def _worker(impl: str, n: int, robots: int, ticks: int, repeats: int) -> dict:
+    if impl == "bnjax-fma":
+        os.environ["BNJAX_CPU_FMA"] = "1"
+    import numpy as np
+
+    import bnjax  # noqa: F401  (sets the XLA flags first)
+    import jax
+    import jax.numpy as jnp
+
+    from bnjax import network as bn
+    from bnjax import robot
+    from bnjax.arena import paper_arena
+
+    arena = paper_arena()
+    keys = jax.random.split(jax.random.key(0), robots)
+    nets = jax.vmap(lambda k: bn.random_network(k, n, 0.21))(keys)
+    coupling = jnp.broadcast_to(jnp.arange(24, dtype=jnp.int32), (robots, 24))
+    out = {"impl": impl, "n": n, "robots": robots, "ticks": ticks}
+    times = []
+    if impl.startswith("bnjax"):
+        params = jax.vmap(lambda nt, c: robot.make_params(nt, arena, c))(nets, coupling)
+        states = jax.vmap(lambda k: robot.init_state(k, n))(keys)
+        step = jax.jit(jax.vmap(lambda p, s: robot._rollout(p, s, ticks)[:2]), donate_argnums=(1,))
+        t0 = time.perf_counter()
+        compiled = step.lower(params, states).compile()
+        out["compile_s"] = time.perf_counter() - t0
+        states, f = compiled(params, states)
+        jax.block_until_ready(f)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            states, f = compiled(params, states)
+            jax.block_until_ready(f)
+            times.append(time.perf_counter() - t0)
+    elif impl == "numba":
+        sys.path.insert(0, str(HERE))
+        from numba_loop import run_ticks
+
+        inputs = np.asarray(nets.inputs)
+        tables = np.asarray(nets.tables)
+        outputs = np.array([n - 1, n - 2])
+        boxes = np.concatenate([np.asarray(arena.box_lo), np.asarray(arena.box_hi)], 1).astype(np.float64)
+        c = np.asarray(coupling)
+        nodes = np.zeros((robots, n), np.uint8)
+        pose = np.tile([-1.25, 0.0, -np.pi / 2], (robots, 1))
+        vel = np.zeros((robots, 3))
+        wheels = np.zeros((robots, 2), np.int64)
+        bits = np.zeros((robots, 24), np.uint8)
+        primed = np.zeros(robots, np.bool_)
+        fsum = np.zeros(robots)
+        args = (inputs, tables, outputs, c, boxes, nodes, pose, vel, wheels, bits, primed, 0.01, fsum)
+        t0 = time.perf_counter()
+        run_ticks(1, *args)
+        out["compile_s"] = time.perf_counter() - t0
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            run_ticks(ticks, *args)
+            times.append(time.perf_counter() - t0)
+    else:  # numpy reference, one robot
+        from bnjax.reference import ReferenceRobot
+
+        boxes = np.concatenate([np.asarray(arena.box_lo), np.asarray(arena.box_hi)], 1)
+        rr = ReferenceRobot(np.asarray(nets.inputs[0]), bn.unpack_tables(np.asarray(nets.tables[0])), (n - 1, n - 2),
+                            boxes, [], np.arange(24))
+        rng = np.random.default_rng(0)
+        out["compile_s"] = 0.0
+        out["robots"] = 1
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(ticks):
+                rr.step(0.01 * rng.uniform(-1, 1, 24))
+            times.append(time.perf_counter() - t0)
+    times.sort()
+    med = times[len(times) // 2]
+    out["seconds_median"] = med
+    out["robot_steps_per_s"] = out["robots"] * ticks / med
+    out["node_updates_per_s"] = out["robot_steps_per_s"] * n
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+def _machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[100, 1000])
+    ap.add_argument("--robots", type=int, nargs="+", default=[100, 1000, 10000, 20000])
+    ap.add_argument("--impls", nargs="+", default=["numpy", "numba", "bnjax", "bnjax-fma"])
+    ap.add_argument("--ticks", type=int, default=None, help="ticks per timed run (default: ~2e6 robot-steps)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="fewer ticks and repeats")
+    ap.add_argument("--out", default="results/benchmarks")
+    ap.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker:
+        impl, n, r, t, rep = args.worker
+        print(json.dumps(_worker(impl, int(n), int(r), int(t), int(rep))))
+        return
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    budget = 5e5 if args.quick else 2e6
+    for n in args.sizes:
+        for impl in args.impls:
+            for r in ([1] if impl == "numpy" else args.robots):
+                ticks = args.ticks or (200 if impl == "numpy" else max(20, int(budget / r)))
+                if impl == "numpy" and not args.ticks:
+                    ticks = 100 if n >= 1000 else 300
+                reps = 1 if (args.quick or impl == "numpy") else args.repeats
+                cmd = [sys.executable, __file__, "--worker", impl, str(n), str(r), str(ticks), str(reps)]
+                res = subprocess.run(cmd, capture_output=True, text=True)
+                if res.returncode:
+                    print(res.stderr[-2000:], file=sys.stderr)
+                    raise SystemExit(f"worker failed: {impl} n={n} R={r}")
+                row = json.loads(res.stdout.strip().splitlines()[-1])
+                rows.append(row)
+                print(f"{impl:9s} n={n:5d} R={row['robots']:6d}  {row['robot_steps_per_s']:12.4g} robot-steps/s  "
+                      f"compile {row['compile_s']:6.2f} s  peak {row['peak_rss_mb']:7.0f} MB", flush=True)
+    _write(rows, out)
+
+
+def _write(rows, out: Path) -> None:
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def get(impl, n, r=None):
+        for x in rows:
+            if x["impl"] == impl and x["n"] == n and (r is None or x["robots"] == r):
+                return x
+        return None
+
+    machine = _machine()
+    lines = ["# Closed-loop benchmark", "", f"Machine: {machine}.", "",
+             "Robot-steps per second (median of timed runs after a warm-up; each cell its own process). "
+             "`bnjax/numba` is the goal ratio (>= 0.5); `bnjax/numpy` compares with the one-robot NumPy reference.", "",
+             "| n | R | numpy (1 robot) | numba | bnjax | bnjax (FMA on) | bnjax/numba | bnjax/numpy | "
+             "node-updates/s (bnjax) | compile bnjax (s) | peak MB bnjax | peak MB numba |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for n in sorted({x["n"] for x in rows}):
+        ref = get("numpy", n)
+        for r in sorted({x["robots"] for x in rows if x["impl"] != "numpy" and x["n"] == n}):
+            nb, bj, bf = get("numba", n, r), get("bnjax", n, r), get("bnjax-fma", n, r)
+
+            def f(x, k="robot_steps_per_s", fmt="{:.3g}"):
+                return fmt.format(x[k]) if x else "-"
+
+            ratio = f"{bj['robot_steps_per_s'] / nb['robot_steps_per_s']:.2f}" if (bj and nb) else "-"
+            rref = f"{bj['robot_steps_per_s'] / ref['robot_steps_per_s']:.0f}" if (bj and ref) else "-"
+            lines.append(f"| {n} | {r} | {f(ref)} | {f(nb)} | {f(bj)} | {f(bf)} | {ratio} | {rref} | "
+                         f"{f(bj, 'node_updates_per_s')} | {f(bj, 'compile_s', '{:.1f}')} | {f(bj, 'peak_rss_mb', '{:.0f}')} | "
+                         f"{f(nb, 'peak_rss_mb', '{:.0f}')} |")
+    (out / "benchmark.md").write_text("\n".join(lines) + "\n")
+    (out / "benchmark.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
+    with open(out / "benchmark.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=sorted({k for x in rows for k in x}))
+        w.writeheader()
+        w.writerows(rows)
+    fig, axes = plt.subplots(1, len({x["n"] for x in rows}), figsize=(10, 3.8), squeeze=False)
+    for ax, n in zip(axes[0], sorted({x["n"] for x in rows})):
+        for impl in ("numba", "bnjax", "bnjax-fma"):
+            pts = sorted((x["robots"], x["robot_steps_per_s"]) for x in rows if x["impl"] == impl and x["n"] == n)
+            if pts:
+                ax.plot(*zip(*pts), "o-", label=impl)
+        ref = get("numpy", n)
+        if ref:
+            ax.axhline(ref["robot_steps_per_s"], color="0.5", ls="--", label="numpy (1 robot)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("robots R")
+        ax.set_ylabel("robot-steps / s")
+        ax.set_title(f"n = {n}")
+        ax.legend(fontsize=7)
+    fig.suptitle(machine, fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "benchmark.png", dpi=110)
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,140 @@
+"""The command line as a user runs it: run, SIGKILL, resume, report, bad input."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CONFIG = """
+[experiment]
+name = "kill-test"
+preset = "{preset}"
+seed = 4
+sizes = [30]
+biases = [0.21, 0.5]
+encodings = {encodings}
+replicas = 2
+
+[protocol]
+trials = {trials}
+ticks = 60
+
+[run]
+chunk_epochs = 1
+"""
+
+
+def bnjax(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "bnjax.cli", *args], capture_output=True, text=True, **kw)
+
+
+def _config(tmp_path, preset="paper", encodings='["direct", "dual"]', trials=12):
+    p = tmp_path / f"{preset}.toml"
+    p.write_text(CONFIG.format(preset=preset, encodings=encodings, trials=trials))
+    return p
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("full")
+    cfg = _config(tmp)
+    r = bnjax("run", str(cfg), "--out", str(tmp / "run"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return tmp / "run", cfg
+
+
+def _arrays(run):
+    out = {}
+    for name in ("history.npz", "final.npz"):
+        with np.load(run / name) as f:
+            out.update({f"{name}:{k}": f[k] for k in f.files})
+    return out
+
+
+def test_sigkill_then_resume_is_bit_identical(uninterrupted, tmp_path):
+    full, cfg = uninterrupted
+    run = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(run), "--no-progress"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        steps = [int(p.name) for p in (run / "checkpoints").glob("[0-9]*") if p.name.isdigit()] if (run / "checkpoints").exists() else []
+        if steps and max(steps) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert max(steps) < 12, "the run finished before it could be killed"
+    r = bnjax("resume", str(run), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "resuming kill-test at epoch" in r.stdout
+    a, b = _arrays(full), _arrays(run)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_resume_refuses_changed_config(uninterrupted, tmp_path):
+    import shutil
+
+    full, _ = uninterrupted
+    run = tmp_path / "changed"
+    shutil.copytree(full, run)
+    text = (run / "config.toml").read_text().replace("noise = 0.01", "noise = 0.02")
+    (run / "config.toml").write_text(text)
+    r = bnjax("resume", str(run))
+    assert r.returncode == 2 and "different config" in r.stderr
+
+
+def test_run_refuses_bad_config_before_compute(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[experiment]\npreset = "paper"\nbiases = [1.5]\n')
+    r = bnjax("run", str(cfg), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2
+    assert "experiment.biases[0] = 1.5: must lie in [0.0, 1.0]" in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_report_writes_every_file(uninterrupted, tmp_path):
+    full, _ = uninterrupted
+    r = bnjax("report", str(full), "--out", str(tmp_path / "rep"))
+    assert r.returncode == 0, r.stderr
+    names = {p.name for p in (tmp_path / "rep").iterdir()}
+    expected = {"stats.csv", "stats.md", "wilcoxon.csv", "boxplot_direct.png", "boxplot_dual.png",
+                "best_so_far_direct.png", "best_so_far_dual.png", "trajectories_n30_direct.png",
+                "trajectories_n30_dual.png", "life_n30_direct.gif", "life_n30_dual.gif"}
+    assert expected <= names
+    stats = (tmp_path / "rep" / "stats.csv").read_text().splitlines()
+    assert stats[0].startswith("n,encoding,bias,replicas,median,q1,q3")
+    assert len(stats) == 1 + 2 * 2  # 2 encodings x 2 biases
+
+
+def test_help_explains_commands():
+    r = bnjax("--help")
+    assert r.returncode == 0
+    for word in ("run CONFIG --out DIR", "resume DIR", "report DIR"):
+        assert word in r.stdout
+
+
+def test_results_csv_rows(uninterrupted):
+    full, _ = uninterrupted
+    lines = (full / "results.csv").read_text().splitlines()
+    assert lines[0].startswith("n,bias,encoding,replica,trials_done,best_fitness,accepted_count")
+    assert len(lines) == 1 + 2 * 2 * 2
+    assert all(line.split(",")[4] == "12" for line in lines[1:])
+
+
+def test_multi_device_gives_same_numbers(uninterrupted, tmp_path):
+    """8 forced host devices shard the replicas; the numbers are those of one device."""
+    full, cfg = uninterrupted
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=8")
+    r = bnjax("run", str(cfg), "--out", str(tmp_path / "sharded"), "--no-progress", env=env)
+    assert r.returncode == 0, r.stderr
+    a, b = _arrays(full), _arrays(tmp_path / "sharded")
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
