@@ -17,23 +17,63 @@ if _os.environ.get("BNJAX_CPU_FMA", "0") != "1" and "xla_cpu_max_isa" not in _os
 
 __version__ = "0.1.0"
 
-from bnjax.adaptation import Life, Trial, decide, epoch, init_life, initial_coupling, live, live_batch, perturb  # noqa: E402
-from bnjax.arena import Arena, make_arena, paper_arena, with_circles  # noqa: E402
-from bnjax.config import ConfigError, Experiment  # noqa: E402
-from bnjax.config import load as load_config  # noqa: E402
-from bnjax.constants import FOOTBOT, FootBot  # noqa: E402
-from bnjax.grid import Grid, make_batch, replica_keys, run_grid  # noqa: E402
-from bnjax.network import BooleanNetwork, load_network, random_network, save_network, to_bnet, update  # noqa: E402
-from bnjax.physics import physics_tick  # noqa: E402
-from bnjax.protocol import PRESETS, Protocol, preset  # noqa: E402
-from bnjax.robot import START_POSE, Params, State, Tick, init_state, make_params, rollout, tick  # noqa: E402
-from bnjax.sensing import add_noise, binarise, hit_distances, ray_box, ray_circle, readings  # noqa: E402
+from bnjax.adaptation import Life, Trial, decide, epoch, init_life, initial_coupling, live, live_batch, perturb
+from bnjax.arena import Arena, make_arena, paper_arena, with_circles
+from bnjax.config import ConfigError, Experiment
+from bnjax.config import load as load_config
+from bnjax.constants import FOOTBOT, FootBot
+from bnjax.grid import Grid, make_batch, replica_keys, run_grid
+from bnjax.network import BooleanNetwork, load_network, random_network, save_network, to_bnet, update
+from bnjax.physics import physics_tick
+from bnjax.protocol import PRESETS, Protocol, preset
+from bnjax.robot import START_POSE, Params, State, Tick, init_state, make_params, rollout, tick
+from bnjax.sensing import add_noise, binarise, hit_distances, ray_box, ray_circle, readings
 
 __all__ = [
-    "Arena", "BooleanNetwork", "ConfigError", "Experiment", "FOOTBOT", "FootBot", "Grid", "Life", "PRESETS", "Params",
-    "Protocol", "START_POSE", "State", "Tick", "Trial", "add_noise", "binarise", "decide", "epoch", "hit_distances",
-    "init_life", "init_state", "initial_coupling", "live", "live_batch", "load_config", "load_network", "make_arena",
-    "make_batch", "make_params", "paper_arena", "perturb", "physics_tick", "preset", "random_network", "ray_box",
-    "ray_circle", "readings", "replica_keys", "rollout", "run_grid", "save_network", "tick", "to_bnet", "update",
+    "FOOTBOT",
+    "PRESETS",
+    "START_POSE",
+    "Arena",
+    "BooleanNetwork",
+    "ConfigError",
+    "Experiment",
+    "FootBot",
+    "Grid",
+    "Life",
+    "Params",
+    "Protocol",
+    "State",
+    "Tick",
+    "Trial",
+    "add_noise",
+    "binarise",
+    "decide",
+    "epoch",
+    "hit_distances",
+    "init_life",
+    "init_state",
+    "initial_coupling",
+    "live",
+    "live_batch",
+    "load_config",
+    "load_network",
+    "make_arena",
+    "make_batch",
+    "make_params",
+    "paper_arena",
+    "perturb",
+    "physics_tick",
+    "preset",
+    "random_network",
+    "ray_box",
+    "ray_circle",
+    "readings",
+    "replica_keys",
+    "rollout",
+    "run_grid",
+    "save_network",
+    "tick",
+    "to_bnet",
+    "update",
     "with_circles",
 ]

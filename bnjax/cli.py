@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
-from pathlib import Path
 
 HELP = """bnjax: online sensor adaptation of Boolean-network-controlled foot-bots (Braccini, Roli & Kauffman).
 
@@ -19,6 +19,17 @@ commands:
                          (medians, quartiles, fraction > 0.7, pairwise rank-sum tests) of a finished or
                          partial run, into DIR/report/ by default
 """
+
+
+def _use_all_cores() -> None:
+    """On CPU, XLA runs one program on about one core; the runner shards replicas over
+    devices, so the CLI exposes one host device per core (BNJAX_CPU_DEVICES overrides).
+    Results do not depend on the device count (tests/test_cli.py). Must run before JAX
+    starts its backend."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        count = int(os.environ.get("BNJAX_CPU_DEVICES", os.cpu_count() or 1))
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
 
 
 def main(argv=None) -> int:
@@ -38,6 +49,7 @@ def main(argv=None) -> int:
     p_rep.add_argument("--out", default=None, help="where to write (default DIR/report)")
     p_rep.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     args = parser.parse_args(argv)
+    _use_all_cores()
 
     from bnjax import config as cfg
 

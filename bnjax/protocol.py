@@ -52,7 +52,7 @@ class Protocol:
     noise: float = 0.01
     start_pose: str = "fixed"
 
-    def replace(self, **kw) -> "Protocol":
+    def replace(self, **kw) -> Protocol:
         return dataclasses.replace(self, **kw)
 
 

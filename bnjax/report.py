@@ -22,14 +22,14 @@ import jax.numpy as jnp
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy.stats import mannwhitneyu  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy.stats import mannwhitneyu
 
-from bnjax import config as cfg  # noqa: E402
-from bnjax import robot, viz  # noqa: E402
-from bnjax.arena import paper_arena  # noqa: E402
-from bnjax.grid import ENCODINGS, Grid, make_batch  # noqa: E402
+from bnjax import config as cfg
+from bnjax import robot, viz
+from bnjax.arena import paper_arena
+from bnjax.grid import Grid, make_batch
 
 ALPHA = 0.05
 GOOD = 0.7
@@ -217,7 +217,7 @@ def trajectories(run_dir: Path, exp, hist, out: Path, gif: bool = True) -> list[
             _, _, last = robot.rollout(dataclasses.replace(params, coupling=coupling), st, exp.protocol.ticks,
                                        record=True)
             done = int(hist["epochs_done"])
-            to_np = lambda r: jax.tree.map(np.asarray, r)  # noqa: E731
+            to_np = lambda r: jax.tree.map(np.asarray, r)
             p = out / f"life_n{n}_{enc}.gif"
             viz.animate(p, arena, [(f"b={b} trial 1", to_np(first)), (f"b={b} trial {done}", to_np(last))],
                         stride=20)

@@ -22,7 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from bnjax import adaptation, config as cfg
+from bnjax import adaptation
+from bnjax import config as cfg
 from bnjax.checkpoint import Checkpoints
 from bnjax.grid import ENCODINGS, make_batch
 
@@ -30,7 +31,7 @@ HISTORY_FIELDS = ("fitness", "accepted", "q", "best_fitness")
 
 
 def _now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -101,7 +102,7 @@ class Run:
             g["history"] = {k: np.asarray(v) for k, v in t["history"].items()}
 
     @classmethod
-    def create(cls, exp: cfg.Experiment, out: str | Path) -> "Run":
+    def create(cls, exp: cfg.Experiment, out: str | Path) -> Run:
         """A new run directory (refuses one that already holds a run)."""
         out = Path(out)
         if (out / "metadata.json").exists():
@@ -117,7 +118,7 @@ class Run:
         return cls(exp, out)
 
     @classmethod
-    def open(cls, out: str | Path) -> "Run":
+    def open(cls, out: str | Path) -> Run:
         """Reopen a run directory at its latest checkpoint (refusing a changed config)."""
         out = Path(out)
         if not (out / "config.toml").exists():
@@ -213,7 +214,7 @@ class Run:
         os.replace(self.out / "history.tmp.npz", self.out / "history.npz")
         final = {}
         for n, g in self.groups.items():
-            life = jax.tree.map(lambda x: np.asarray(x)[: g["batch"]], g["life"])
+            life = jax.tree.map(lambda x, b=g["batch"]: np.asarray(x)[:b], g["life"])
             final[f"n{n}_best"] = life.best
             final[f"n{n}_candidate"] = life.candidate
             final[f"n{n}_last_coupling"] = life.last_coupling

@@ -26,20 +26,33 @@ def ray_box(origin: jax.Array, direction: jax.Array, lo: jax.Array, hi: jax.Arra
       float[...] distance t0 >= 0 to the box surface the ray enters, or inf when the
       ray misses, points away, or starts inside the box (an exit is not a hit).
     """
-    small = jnp.abs(direction) < _EPS
+    return ray_box_xy(origin[..., 0], origin[..., 1], direction[..., 0], direction[..., 1],
+                      lo[..., 0], lo[..., 1], hi[..., 0], hi[..., 1])
+
+
+def _slab(o, d, lo, hi):
+    """Entry and exit parameters of a ray on one axis' slab [lo, hi]."""
+    small = jnp.abs(d) < _EPS
     # one explicit reciprocal: XLA may otherwise rewrite the two divisions by the same
     # divisor into a reciprocal-multiply in some fusions and not others, which made the
     # sharded and unsharded programs round differently (by 1 ulp)
-    inv = 1.0 / jnp.where(small, 1.0, direction)
-    t1 = (lo - origin) * inv
-    t2 = (hi - origin) * inv
-    inside_slab = (origin >= lo) & (origin <= hi)
-    tmin = jnp.where(small, jnp.where(inside_slab, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
-    tmax = jnp.where(small, jnp.where(inside_slab, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
-    t_enter = jnp.max(tmin, axis=-1)
-    t_exit = jnp.min(tmax, axis=-1)
-    hit = (t_enter <= t_exit) & (t_enter >= 0.0)
-    return jnp.where(hit, t_enter, jnp.inf)
+    inv = 1.0 / jnp.where(small, 1.0, d)
+    t1 = (lo - o) * inv
+    t2 = (hi - o) * inv
+    inside = (o >= lo) & (o <= hi)
+    tmin = jnp.where(small, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
+    tmax = jnp.where(small, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
+    return tmin, tmax
+
+
+def ray_box_xy(ox, oy, dx, dy, lox, loy, hix, hiy) -> jax.Array:
+    """`ray_box` with x and y as separate (broadcastable) arrays: the kernels' form, as
+    an innermost axis of size 2 vectorises poorly on CPU (~30% slower sensing)."""
+    txmin, txmax = _slab(ox, dx, lox, hix)
+    tymin, tymax = _slab(oy, dy, loy, hiy)
+    t_enter = jnp.maximum(txmin, tymin)
+    t_exit = jnp.minimum(txmax, tymax)
+    return jnp.where((t_enter <= t_exit) & (t_enter >= 0.0), t_enter, jnp.inf)
 
 
 def ray_circle(origin: jax.Array, direction: jax.Array, centre: jax.Array, radius: jax.Array) -> jax.Array:
@@ -73,7 +86,8 @@ def hit_distances(pos: jax.Array, heading: jax.Array, arena: Arena, bot: FootBot
     o = pos + bot.radius * d  # [S, 2]
     t = jnp.full(d.shape[:1], jnp.inf, jnp.float32)
     if arena.num_boxes:
-        tb = ray_box(o[:, None], d[:, None], arena.box_lo[None], arena.box_hi[None])
+        tb = ray_box_xy(o[:, 0:1], o[:, 1:2], d[:, 0:1], d[:, 1:2], arena.box_lo[:, 0], arena.box_lo[:, 1],
+                        arena.box_hi[:, 0], arena.box_hi[:, 1])
         t = jnp.minimum(t, tb.min(axis=-1))
     if arena.num_circles:
         tc = ray_circle(o[:, None], d[:, None], arena.circle_centre[None], arena.circle_radius[None])

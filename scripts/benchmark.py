@@ -31,12 +31,15 @@ HERE = Path(__file__).resolve().parent
 def _worker(impl: str, n: int, robots: int, ticks: int, repeats: int) -> dict:
     if impl == "bnjax-fma":
         os.environ["BNJAX_CPU_FMA"] = "1"
+    if impl.startswith("bnjax") and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        # like the CLI: one host device per core, replicas sharded over them (numba uses every core too)
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --xla_force_host_platform_device_count={os.cpu_count()}").strip()
+    import jax
+    import jax.numpy as jnp
     import numpy as np
 
     import bnjax  # noqa: F401  (sets the XLA flags first)
-    import jax
-    import jax.numpy as jnp
-
     from bnjax import network as bn
     from bnjax import robot
     from bnjax.arena import paper_arena
@@ -48,8 +51,12 @@ def _worker(impl: str, n: int, robots: int, ticks: int, repeats: int) -> dict:
     out = {"impl": impl, "n": n, "robots": robots, "ticks": ticks}
     times = []
     if impl.startswith("bnjax"):
-        params = jax.vmap(lambda nt, c: robot.make_params(nt, arena, c))(nets, coupling)
-        states = jax.vmap(lambda k: robot.init_state(k, n))(keys)
+        from bnjax.runner import _shard
+
+        params = _shard(jax.vmap(lambda nt, c: robot.make_params(nt, arena, c))(nets, coupling), robots)
+        states = _shard(jax.vmap(lambda k: robot.init_state(k, n))(keys), robots)
+        out["devices"] = jax.device_count()
+        out["platform"] = jax.default_backend()
         step = jax.jit(jax.vmap(lambda p, s: robot._rollout(p, s, ticks)[:2]), donate_argnums=(1,))
         t0 = time.perf_counter()
         compiled = step.lower(params, states).compile()

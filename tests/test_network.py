@@ -107,3 +107,20 @@ def test_to_bnet():
     assert text[1] == "x0, (x1 & x2 & !x3)"
     assert text[2] == "x1, 1"
     assert text[3] == "x2, 0"
+
+
+def test_batched_update_equals_plain_path():
+    """The flat-gather batching rule of `update` agrees exactly with the plain update."""
+    keys = jax.random.split(jax.random.key(3), 16)
+    nets = jax.vmap(lambda k: bn.random_network(k, 77, 0.5))(keys)
+    x = jax.random.bernoulli(jax.random.key(4), 0.5, (16, 77)).astype(jnp.uint8)
+    fast = jax.jit(jax.vmap(bn.update))(nets, x)
+    plain = jax.vmap(bn.update_plain)(nets, x)
+    np.testing.assert_array_equal(np.asarray(fast), np.asarray(plain))
+    # unbatched network, batched states (in_axes None) and nested vmap
+    one = jax.tree.map(lambda a: a[0], nets)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(bn.update, (None, 0))(one, x)),
+                                  np.asarray(jax.vmap(bn.update_plain, (None, 0))(one, x)))
+    xx = x.reshape(4, 4, 77)
+    nn = jax.tree.map(lambda a: a.reshape((4, 4) + a.shape[1:]), nets)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(jax.vmap(bn.update))(nn, xx)).reshape(16, 77), np.asarray(plain))
