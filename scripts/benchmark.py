@@ -135,6 +135,7 @@ def main() -> None:
     ap.add_argument("--ticks", type=int, default=None, help="ticks per timed run (default: ~2e6 robot-steps)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="fewer ticks and repeats")
+    ap.add_argument("--budget", type=float, default=1e6, help="robot-steps per timed run (batched impls)")
     ap.add_argument("--out", default="results/benchmarks")
     ap.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -145,7 +146,7 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    budget = 5e5 if args.quick else 2e6
+    budget = 5e5 if args.quick else args.budget
     for n in args.sizes:
         for impl in args.impls:
             for r in ([1] if impl == "numpy" else args.robots):
