@@ -13,6 +13,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from bnjax.arena import Arena
 from bnjax.constants import FOOTBOT, FootBot
@@ -80,7 +81,7 @@ def renormalise(hi: jax.Array, lo: jax.Array) -> tuple[jax.Array, jax.Array]:
     return s, lo - (s - hi)
 
 
-_TWO_PI_HI = float(jnp.float32(2 * math.pi))
+_TWO_PI_HI = float(np.float32(2 * math.pi))  # numpy: no JAX backend start at import
 _TWO_PI_LO = float(2 * math.pi - _TWO_PI_HI)
 
 

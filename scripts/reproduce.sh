@@ -4,7 +4,7 @@
 #   REPLICAS_AUTHORS=100 REPLICAS_PAPER=1000 bash scripts/reproduce.sh   # the full experiments
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RA=${REPLICAS_AUTHORS:-8}
+RA=${REPLICAS_AUTHORS:-50}
 RP=${REPLICAS_PAPER:-40}
 RUNS=${RUNS:-runs}
 run() {  # run or resume a run directory

@@ -137,3 +137,12 @@ def test_multi_device_gives_same_numbers(uninterrupted, tmp_path):
     a, b = _arrays(full), _arrays(tmp_path / "sharded")
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_import_does_not_start_jax_backend():
+    """The CLI sets XLA flags (host devices, ISA cap) after importing bnjax: importing must
+    not initialise JAX's backend, or the flags are silently ignored."""
+    code = ("import bnjax, bnjax.cli, bnjax.report, bnjax.runner; from jax._src import xla_bridge as xb; "
+            "assert not xb._backends, 'backend started at import'")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
