@@ -60,8 +60,7 @@ def statistics(exp, hist):
     for n, enc in itertools.product(exp.grid.sizes, exp.grid.encodings):
         groups = {}
         for b in exp.grid.biases:
-            m = (hist["n"] == n) & (hist["encoding"] == enc) & np.isclose(hist["bias"], b)
-            x = best[m]
+            x = best[cell_mask(hist, n, enc, b)]
             groups[b] = x
             q1, med, q3 = np.percentile(x, [25, 50, 75])
             summary.append({"n": n, "encoding": enc, "bias": b, "replicas": len(x), "median": med, "q1": q1,
@@ -116,14 +115,25 @@ def _markdown(exp, meta, summary, tests, done) -> str:
     return "\n".join(lines)
 
 
+def cell_mask(hist, n, encoding, bias) -> np.ndarray:
+    """bool[R]: the rows of one grid cell in a history table."""
+    return (hist["n"] == n) & (hist["encoding"] == encoding) & np.isclose(hist["bias"], bias)
+
+
+def _save(fig, path: Path, dpi: int = 110) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def boxplots(exp, hist, out: Path) -> list[Path]:
     best = best_performance(hist)
     paths = []
     for enc in exp.grid.encodings:
         fig, axes = plt.subplots(1, len(exp.grid.sizes), figsize=(4.2 * len(exp.grid.sizes), 3.6), squeeze=False)
         for ax, n in zip(axes[0], exp.grid.sizes):
-            data = [best[(hist["n"] == n) & (hist["encoding"] == enc) & np.isclose(hist["bias"], b)]
-                    for b in exp.grid.biases]
+            data = [best[cell_mask(hist, n, enc, b)] for b in exp.grid.biases]
             ax.boxplot(data, tick_labels=[str(b) for b in exp.grid.biases])
             ax.axhline(GOOD, color="0.7", lw=0.8, ls="--")
             ax.set_xlabel("bias b")
@@ -131,11 +141,7 @@ def boxplots(exp, hist, out: Path) -> list[Path]:
             ax.set_ylim(0, 1)
             ax.set_title(f"n = {n}, {enc} ({len(data[0])} replicas)", fontsize=9)
         fig.suptitle(f"{exp.name} ({exp.preset} preset)", fontsize=10)
-        fig.tight_layout()
-        p = out / f"boxplot_{enc}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(fig, out / f"boxplot_{enc}.png"))
     return paths
 
 
@@ -146,7 +152,7 @@ def best_so_far(exp, hist, out: Path) -> list[Path]:
         fig, axes = plt.subplots(1, len(exp.grid.sizes), figsize=(4.2 * len(exp.grid.sizes), 3.4), squeeze=False)
         for ax, n in zip(axes[0], exp.grid.sizes):
             for b in exp.grid.biases:
-                m = (hist["n"] == n) & (hist["encoding"] == enc) & np.isclose(hist["bias"], b)
+                m = cell_mask(hist, n, enc, b)
                 curve = np.median(np.maximum(hist["best_fitness"][m, :done], 0.0), axis=0)
                 ax.plot(np.arange(1, done + 1), curve, label=f"b = {b}")
             ax.set_xlabel("trial")
@@ -154,11 +160,7 @@ def best_so_far(exp, hist, out: Path) -> list[Path]:
             ax.set_ylim(0, 1)
             ax.set_title(f"n = {n}, {enc}", fontsize=9)
             ax.legend(fontsize=7)
-        fig.tight_layout()
-        p = out / f"best_so_far_{enc}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(fig, out / f"best_so_far_{enc}.png"))
     return paths
 
 
@@ -188,7 +190,7 @@ def trajectories(run_dir: Path, exp, hist, out: Path, gif: bool = True) -> list[
         fig, axes = plt.subplots(2, len(exp.grid.biases), figsize=(2.3 * len(exp.grid.biases), 4.8), squeeze=False)
         best_overall = None
         for j, b in enumerate(exp.grid.biases):
-            m = np.flatnonzero((hist["n"] == n) & (hist["encoding"] == enc) & np.isclose(hist["bias"], b))
+            m = np.flatnonzero(cell_mask(hist, n, enc, b))
             order = m[np.argsort(best[m], kind="stable")]
             picks = {"best": order[-1], "median": order[(len(order) - 1) // 2]}
             if best_overall is None or best[picks["best"]] > best[best_overall]:
@@ -202,11 +204,7 @@ def trajectories(run_dir: Path, exp, hist, out: Path, gif: bool = True) -> list[
                                     f"b={b} {label} (best {best[row]:.2f})\nlast trial f={float(f):.2f}")
         fig.suptitle(f"{exp.name}: n = {n}, {enc}: last trial of the best (top) and a median (bottom) replica",
                      fontsize=9)
-        fig.tight_layout()
-        p = out / f"trajectories_n{n}_{enc}.png"
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(fig, out / f"trajectories_n{n}_{enc}.png", dpi=100))
         if gif:
             row = best_overall
             b = hist["bias"][row]

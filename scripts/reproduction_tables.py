@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import mannwhitneyu, wilcoxon
 
-from bnjax.report import best_performance, load_run
+from bnjax.report import best_performance, cell_mask, load_run
 
 ALPHA = 0.05
 
@@ -26,7 +26,7 @@ def cells(run_dir):
     for n in exp.grid.sizes:
         for enc in exp.grid.encodings:
             for b in exp.grid.biases:
-                m = (hist["n"] == n) & (hist["encoding"] == enc) & np.isclose(hist["bias"], b)
+                m = cell_mask(hist, n, enc, b)
                 order = np.argsort(hist["replica"][m])
                 out[(n, enc, b)] = best[m][order]
     return exp, meta, out
