@@ -90,15 +90,18 @@ class Run:
 
     # ----------------------------------------------------------------- state
     def _tree(self):
+        """Everything a resumed run needs, unpadded (so any device count can resume it)."""
+        def unpadded(g):
+            return jax.tree.map(lambda x, b=g["batch"]: x[:b], g["life"])
+
         return {"epoch": np.int64(self.epoch),
-                "groups": {f"n{n}": {"life": g["life"], "history": g["history"]} for n, g in self.groups.items()}}
+                "groups": {f"n{n}": {"life": unpadded(g), "history": g["history"]} for n, g in self.groups.items()}}
 
     def _load_tree(self, tree):
         self.epoch = int(tree["epoch"])
         for n, g in self.groups.items():
             t = tree["groups"][f"n{n}"]
-            g["life"] = _shard(jax.tree.map(jnp.asarray, t["life"]), g["batch"]) if jax.device_count() > 1 else \
-                jax.tree.map(jnp.asarray, t["life"])
+            g["life"] = _shard(jax.tree.map(jnp.asarray, t["life"]), g["batch"])
             g["history"] = {k: np.asarray(v) for k, v in t["history"].items()}
 
     @classmethod

@@ -146,3 +146,22 @@ def test_import_does_not_start_jax_backend():
             "assert not xb._backends, 'backend started at import'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_resume_on_another_device_count(uninterrupted, tmp_path):
+    """A run on 3 devices (8 replicas padded to 9) resumed from an earlier checkpoint on 1
+    device finishes with the uninterrupted numbers."""
+    import shutil
+
+    full, cfg = uninterrupted
+    run = tmp_path / "three"
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3")
+    r = bnjax("run", str(cfg), "--out", str(run), "--no-progress", env=env)
+    assert r.returncode == 0, r.stderr
+    shutil.rmtree(run / "checkpoints" / "12")  # back to the checkpoint after epoch 11
+    r = bnjax("resume", str(run), "--no-progress", env=dict(os.environ, BNJAX_CPU_DEVICES="1"))
+    assert r.returncode == 0, r.stderr
+    assert "at epoch 11/12" in r.stdout
+    a, b = _arrays(full), _arrays(run)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
