@@ -170,7 +170,7 @@ def _replica_batch(exp, n, bias, enc, replica):
     return jax.tree.map(lambda x: x[0], params), jax.tree.map(lambda x: x[0], life)
 
 
-def replay_last_trial(run_dir: Path, exp, n: int, index: int):
+def replay_last_trial(run_dir: Path, n: int, index: int):
     """Recorded `Tick`s of the last trial of replica `index` (row within size n) exactly
     as it ran: from the saved start state, with the coupling that trial tested."""
     with np.load(run_dir / "final.npz") as f:
@@ -197,7 +197,7 @@ def trajectories(run_dir: Path, exp, hist, out: Path, gif: bool = True) -> list[
                 best_overall = picks["best"]
             for i, (label, row) in enumerate(picks.items()):
                 params, _ = _replica_batch(exp, n, b, enc, hist["replica"][row])
-                st, coupling = replay_last_trial(run_dir, exp, n, int(row - rows_n[0]))
+                st, coupling = replay_last_trial(run_dir, n, int(row - rows_n[0]))
                 params = dataclasses.replace(params, coupling=coupling)
                 _, f, rec = robot.rollout(params, st, exp.protocol.ticks, record=True)
                 viz.plot_trajectory(axes[i, j], arena, np.asarray(rec.pos),
@@ -211,7 +211,7 @@ def trajectories(run_dir: Path, exp, hist, out: Path, gif: bool = True) -> list[
             params, life = _replica_batch(exp, n, b, enc, hist["replica"][row])
             _, _, first = robot.rollout(dataclasses.replace(params, coupling=life.candidate), life.sim,
                                         exp.protocol.ticks, record=True)
-            st, coupling = replay_last_trial(run_dir, exp, n, int(row - rows_n[0]))
+            st, coupling = replay_last_trial(run_dir, n, int(row - rows_n[0]))
             _, _, last = robot.rollout(dataclasses.replace(params, coupling=coupling), st, exp.protocol.ticks,
                                        record=True)
             done = int(hist["epochs_done"])

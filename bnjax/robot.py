@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from bnjax import network as bn
 from bnjax import physics, sensing
@@ -55,8 +56,6 @@ class Params:
 
 def make_params(network, arena, coupling, dual=False, noise=0.01, saturation=1.0) -> Params:
     """Params from Python values, checking the coupling against the network size."""
-    import numpy as np
-
     n = network.inputs.shape[-2]
     if not isinstance(coupling, jax.core.Tracer):
         c = np.asarray(coupling)
@@ -124,8 +123,6 @@ def init_state(key: jax.Array, n: int, pose=START_POSE, num_sensors: int = FOOTB
 def split_float(values) -> tuple[jax.Array, jax.Array]:
     """float32 (hi, lo) with hi + lo the float64 value of Python numbers (lo = 0 for arrays)."""
     if all(isinstance(v, (int, float)) for v in values):
-        import numpy as np
-
         v64 = np.asarray(values, np.float64)
         hi = v64.astype(np.float32)
         return jnp.asarray(hi), jnp.asarray((v64 - hi).astype(np.float32))
