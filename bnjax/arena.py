@@ -24,12 +24,17 @@ class Arena:
       box_hi: float32[nb, 2] upper corners (m).
       circle_centre: float32[nc, 2] circle centres (m).
       circle_radius: float32[nc] radii (m).
+      cull_reach, cull_boxes (static): no disk of radius `cull_reach` (m) meets more
+        than `cull_boxes` boxes anywhere in the plane; 0 means "not computed". A tick
+        then needs only the `cull_boxes` boxes nearest the robot (see `nearby`).
     """
 
     box_lo: jax.Array
     box_hi: jax.Array
     circle_centre: jax.Array
     circle_radius: jax.Array
+    cull_reach: float = dataclasses.field(default=0.0, metadata={"static": True})
+    cull_boxes: int = dataclasses.field(default=0, metadata={"static": True})
 
     @property
     def num_boxes(self) -> int:
@@ -39,13 +44,66 @@ class Arena:
     def num_circles(self) -> int:
         return self.circle_radius.shape[-1]
 
+    def nearby(self, pos: jax.Array, reach: float) -> Arena:
+        """The arena reduced to the boxes that can matter within `reach` (m) of `pos`.
 
-def make_arena(boxes=(), circles=()) -> Arena:
+        Exact, not approximate: when `reach <= cull_reach`, at most `cull_boxes` boxes
+        lie within `reach` of any point, so the `cull_boxes` boxes nearest `pos` (kept in
+        the arena's order, which the contact solver needs) include every box a ray of
+        that reach or a contact can touch; the others cannot change a reading or a
+        contact. Otherwise (or when culling would not drop a box) the arena itself.
+
+        Args:
+          pos: float32[2] a point (the robot's centre at the start of a tick).
+          reach: static bound (m) on how far from `pos` anything in the tick can reach.
+        """
+        k = self.cull_boxes
+        if not k or k >= self.num_boxes or reach > self.cull_reach:
+            return self
+        closest = jnp.clip(pos, self.box_lo, self.box_hi)
+        diff = pos - closest
+        d2 = jnp.sum(diff * diff, axis=-1)
+        ids = jnp.arange(self.num_boxes)
+        picked = []
+        for _ in range(k):  # k smallest distances by repeated argmin (k is tiny)
+            i = jnp.argmin(d2)
+            picked.append(i)
+            d2 = jnp.where(ids == i, jnp.inf, d2)
+        idx = jnp.sort(jnp.stack(picked))
+        return Arena(self.box_lo[idx], self.box_hi[idx], self.circle_centre, self.circle_radius)
+
+
+#: Default culling reach (m): a foot-bot's body plus sensor range plus one tick's travel
+#: (0.085 + 0.1 + 0.005 m), with 1 cm to spare.
+DEFAULT_CULL_REACH = 0.2
+
+
+def box_depth(lo: np.ndarray, hi: np.ndarray, reach: float) -> int:
+    """The most boxes that one disk of radius `reach` can meet (an upper bound).
+
+    Each box is grown by `reach` into a square-cornered box (which contains the disk's
+    true reach region), and the deepest point of that arrangement is counted exactly:
+    the intersection of a set of axis-aligned boxes is a box whose lower-left corner has
+    the x of some box's left edge and the y of some box's bottom edge, so those nb^2
+    candidate points suffice.
+    """
+    lo = np.asarray(lo, np.float64) - reach
+    hi = np.asarray(hi, np.float64) + reach
+    if len(lo) == 0:
+        return 0
+    px, py = np.meshgrid(lo[:, 0], lo[:, 1], indexing="ij")
+    px, py = px.ravel()[:, None], py.ravel()[:, None]
+    inside = (px >= lo[None, :, 0]) & (px <= hi[None, :, 0]) & (py >= lo[None, :, 1]) & (py <= hi[None, :, 1])
+    return int(inside.sum(axis=1).max())
+
+
+def make_arena(boxes=(), circles=(), cull_reach: float = DEFAULT_CULL_REACH) -> Arena:
     """Build an arena from Python data, validating it.
 
     Args:
       boxes: sequence of (cx, cy, size_x, size_y): box centre and full side lengths (m).
       circles: sequence of (cx, cy, radius) (m).
+      cull_reach: radius (m) for the exact box culling of `Arena.nearby` (0: none).
     Raises:
       ValueError if a size or radius is not positive, naming the obstacle.
     """
@@ -58,15 +116,21 @@ def make_arena(boxes=(), circles=()) -> Arena:
         if not r > 0:
             raise ValueError(f"circle {i}: radius {r} must be positive (metres)")
     half = boxes[:, 2:] / 2
+    lo = (boxes[:, :2] - half).astype(np.float32)
+    hi = (boxes[:, :2] + half).astype(np.float32)
+    depth = box_depth(lo, hi, cull_reach) if cull_reach > 0 and len(boxes) <= 256 else 0
     return Arena(
-        box_lo=jnp.asarray(boxes[:, :2] - half, jnp.float32),
-        box_hi=jnp.asarray(boxes[:, :2] + half, jnp.float32),
+        box_lo=jnp.asarray(lo),
+        box_hi=jnp.asarray(hi),
         circle_centre=jnp.asarray(circles[:, :2], jnp.float32),
         circle_radius=jnp.asarray(circles[:, 2], jnp.float32),
+        cull_reach=float(cull_reach) if depth else 0.0,
+        cull_boxes=depth,
     )
 
 
-def paper_arena(size: float = 3.0, wall: float = 0.1, central_box: float = 1.0) -> Arena:
+def paper_arena(size: float = 3.0, wall: float = 0.1, central_box: float = 1.0,
+                cull_reach: float = DEFAULT_CULL_REACH) -> Arena:
     """The paper's arena (MODEL.md): a `size` m square of walls `wall` m thick, centred
     on the borders (free space |x|, |y| < size/2 - wall/2), and a central square box.
 
@@ -78,7 +142,7 @@ def paper_arena(size: float = 3.0, wall: float = 0.1, central_box: float = 1.0) 
     boxes = [(h, 0, wall, size), (-h, 0, wall, size), (0, h, size, wall), (0, -h, size, wall)]
     if central_box > 0:
         boxes.append((0, 0, central_box, central_box))
-    return make_arena(boxes=boxes)
+    return make_arena(boxes=boxes, cull_reach=cull_reach)
 
 
 def with_circles(arena: Arena, centres: jax.Array, radius) -> Arena:

@@ -161,34 +161,43 @@ def update_plain(net: BooleanNetwork, x: jax.Array) -> jax.Array:
 
 
 @custom_vmap
-def _update(inputs, tables, x):
-    v = x.at[inputs.reshape(-1)].get(mode="promise_in_bounds").reshape(-1, 3)
-    idx = v[:, 0] + 2 * v[:, 1] + 4 * v[:, 2]
+def _update(inputs_t, tables, x):
+    v = x[inputs_t]  # [3, n]
+    idx = v[0] + 2 * v[1] + 4 * v[2]
     return (tables >> idx) & jnp.uint8(1)
 
 
 @_update.def_vmap
-def _update_batched(axis_size, in_batched, inputs, tables, x):
+def _update_batched(axis_size, in_batched, inputs_t, tables, x):
     """Under vmap: one flat gather over the whole batch (node values of all robots laid
-    end to end, input indices offset by robot), which XLA's CPU backend runs ~1.7x faster
-    than the batched gather vmap would emit. Integer-exact, so it agrees bit for bit with
-    `update_plain` (tests/test_network.py)."""
-    inputs, tables, x = (a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
-                         for a, b in zip((inputs, tables, x), in_batched))
+    end to end, input indices offset by robot), in the planar [3, n] index layout. XLA's
+    CPU backend runs this ~1.7x faster than the batched gather vmap would emit, and the
+    planar layout another ~1.5x faster than [n, 3] (no stride-3 de-interleave).
+    Integer-exact, so it agrees bit for bit with `update_plain` (tests/test_network.py)."""
+    inputs_t, tables, x = (a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
+                           for a, b in zip((inputs_t, tables, x), in_batched))
     n = x.shape[-1]
-    offset = (jnp.arange(axis_size, dtype=jnp.int32) * n)[:, None]
-    flat = inputs.reshape(axis_size, -1) + offset
-    v = x.reshape(-1).at[flat].get(mode="promise_in_bounds").reshape(axis_size, n, 3)
-    idx = v[..., 0] + 2 * v[..., 1] + 4 * v[..., 2]
+    offset = (jnp.arange(axis_size, dtype=jnp.int32) * n)[:, None, None]
+    v = x.reshape(-1).at[inputs_t.astype(jnp.int32) + offset].get(mode="promise_in_bounds")  # [B, 3, n]
+    idx = v[:, 0] + 2 * v[:, 1] + 4 * v[:, 2]
     return (tables >> idx) & jnp.uint8(1), True
 
 
-def update(net: BooleanNetwork, x: jax.Array) -> jax.Array:
+def planar_inputs(net: BooleanNetwork) -> jax.Array:
+    """[k, n] input indices input-major, the layout `update` gathers with; uint16 when n
+    allows (half the memory traffic of int32 per tick). Compute it once outside a loop of
+    updates (as `robot.rollout` does) and pass it on."""
+    t = jnp.swapaxes(net.inputs, -1, -2)
+    return t.astype(jnp.uint16) if net.n <= 65536 else t
+
+
+def update(net: BooleanNetwork, x: jax.Array, inputs_t: jax.Array | None = None) -> jax.Array:
     """One synchronous update. x: uint8[n] node values (0/1) -> uint8[n].
 
     Same result as `update_plain`; under `jax.vmap` it batches into one flat gather.
+    inputs_t: `planar_inputs(net)` when already computed (saves a transpose per call).
     """
-    return _update(net.inputs, net.tables, x)
+    return _update(planar_inputs(net) if inputs_t is None else inputs_t, net.tables, x)
 
 
 # ----------------------------------------------------------------------------- I/O

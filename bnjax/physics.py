@@ -111,7 +111,69 @@ def physics_tick(pos, pos_lo, heading, heading_lo, vel, wheels_on, arena: Arena,
 
 
 def advance(pos, pos_lo, heading, heading_lo, vel, v, omega, arena: Arena, bot: FootBot = FOOTBOT):
-    """`physics_tick` for any commanded forward speed v (m/s) and turning rate omega (rad/s)."""
+    """`physics_tick` for any commanded forward speed v (m/s) and turning rate omega (rad/s).
+
+    The kernels' form: x and y as separate scalars (under vmap, contiguous [B] vectors,
+    which XLA's CPU backend vectorises; [B, 2] arrays with their size-2 inner axis do not)
+    and a Python loop over the obstacles. The same floating-point operations in the same
+    order as `advance_plain` (the array form built on `contacts` and `solve_velocity`),
+    so it agrees with it bit for bit (tests/test_physics.py).
+    """
+    omega = jnp.asarray(omega, vel.dtype)
+    tx = v * jnp.cos(heading)
+    ty = v * jnp.sin(heading)
+    h_dt = jnp.float32(bot.dt / bot.substeps)
+    boxes = [(arena.box_lo[..., j, 0], arena.box_lo[..., j, 1], arena.box_hi[..., j, 0], arena.box_hi[..., j, 1])
+             for j in range(arena.num_boxes)]
+    circles = [(arena.circle_centre[..., j, 0], arena.circle_centre[..., j, 1], arena.circle_radius[..., j])
+               for j in range(arena.num_circles)]
+
+    def substep(carry, _):
+        px, py, px_lo, py_lo, h, h_lo, vx, vy, _om = carry
+        px, px_lo = two_sum(px, px_lo, vx * h_dt)
+        py, py_lo = two_sum(py, py_lo, vy * h_dt)
+        h, h_lo = two_sum(h, h_lo, _om * h_dt)
+        wx, wy = tx, ty
+        for d, nx, ny in _contacts_xy(px, py, boxes, circles):
+            u = wx * nx + wy * ny
+            gx = wx - u * nx
+            gy = wy - u * ny
+            speed = jnp.sqrt(gx * gx + gy * gy)
+            ratio = jnp.maximum(0.0, speed - bot.friction * (-u)) / jnp.where(speed > 0, speed, 1.0)
+            active = (d > 0) & (d < bot.radius) & (u < 0)
+            wx = jnp.where(active, gx * ratio, wx)
+            wy = jnp.where(active, gy * ratio, wy)
+        return (px, py, px_lo, py_lo, h, h_lo, wx, wy, omega), None
+
+    carry = (pos[0], pos[1], pos_lo[0], pos_lo[1], heading, heading_lo, vel[0], vel[1], vel[2])
+    (px, py, px_lo, py_lo, h, h_lo, wx, wy, om), _ = jax.lax.scan(substep, carry, None, length=bot.substeps,
+                                                                 unroll=True)
+    px, px_lo = renormalise(px, px_lo)
+    py, py_lo = renormalise(py, py_lo)
+    h, h_lo = wrap_angle(*renormalise(h, h_lo))
+    return jnp.stack([px, py]), jnp.stack([px_lo, py_lo]), h, h_lo, jnp.stack([wx, wy, om])
+
+
+def _contacts_xy(px, py, boxes, circles):
+    """`contacts` for scalar x, y: a list of (d, nx, ny), boxes first then circles."""
+    out = []
+    for lox, loy, hix, hiy in boxes:
+        dx = px - jnp.clip(px, lox, hix)
+        dy = py - jnp.clip(py, loy, hiy)
+        d = jnp.sqrt(dx * dx + dy * dy)
+        inv = 1.0 / jnp.where(d > 0, d, 1.0)
+        out.append((d, dx * inv, dy * inv))
+    for cx, cy, r in circles:
+        dx = px - cx
+        dy = py - cy
+        dc = jnp.sqrt(dx * dx + dy * dy)
+        inv = 1.0 / jnp.where(dc > 0, dc, 1.0)
+        out.append((dc - r, dx * inv, dy * inv))
+    return out
+
+
+def advance_plain(pos, pos_lo, heading, heading_lo, vel, v, omega, arena: Arena, bot: FootBot = FOOTBOT):
+    """`advance` in its plain array form (the specification the kernel is tested against)."""
     target = v * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
     h_dt = jnp.float32(bot.dt / bot.substeps)
 

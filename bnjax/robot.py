@@ -6,6 +6,8 @@ The tick follows MODEL.md's boundary (equivalent to ARGoS's control step):
   2. physics moves the robot with that command;
   3. the 24 readings (with noise) at the new pose, binarised for the next tick;
   4. fitness f = (1 - p_max)(1 - |b_l - b_r|)(b_l + b_r)/2 with this tick's wheel bits.
+Steps 2 and 3 see only the boxes near the robot (`Arena.nearby`, exact: the others
+cannot touch it or be seen in this tick).
 In a life's first tick there are no previous readings: no update, the command stays 0.
 
 Kernels are single-robot; put `jax.vmap` outside.
@@ -171,11 +173,13 @@ def fitness_term(readings, wheels, saturation) -> jax.Array:
     return (1.0 - pmax) * (1.0 - jnp.abs(bl - br)) * (bl + br) / 2.0
 
 
-def control(params: Params, state: State, widx: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Step 1 of a tick: overwrite, synchronous update, command -> (nodes, wheels)."""
+def control(params: Params, state: State, widx: jax.Array, inputs_t: jax.Array | None = None):
+    """Step 1 of a tick: overwrite, synchronous update, command -> (nodes, wheels).
+
+    inputs_t: `network.planar_inputs(params.network)`, if already computed."""
     net = params.network
     x = state.nodes.at[widx].set(state.bits, mode="drop")
-    updated = bn.update(net, x)
+    updated = bn.update(net, x, inputs_t)
     nodes = jnp.where(state.primed, updated, state.nodes)
     out = nodes[net.outputs]
     on = jnp.where(params.dual, out == 0, out == 1).astype(jnp.uint8)
@@ -183,20 +187,41 @@ def control(params: Params, state: State, widx: jax.Array) -> tuple[jax.Array, j
     return nodes, wheels
 
 
-def tick(params: Params, state: State, widx: jax.Array | None = None, bot: FootBot = FOOTBOT):
-    """One control tick (see module doc). Returns (state, Tick)."""
-    if widx is None:
-        widx = write_index(params.coupling, state.nodes.shape[0])
-    nodes, wheels = control(params, state, widx)
+def tick_reach(bot: FootBot = FOOTBOT) -> float:
+    """How far (m) from its centre at a tick's start a robot can touch or sense anything
+    during that tick: body radius + ray length + one tick's travel at wheel speed (the
+    carried body velocity never exceeds the wheel speed)."""
+    return bot.radius + bot.ray_length + bot.wheel_speed * bot.dt
+
+
+def _move_and_sense(params: Params, state: State, widx, inputs_t, bot: FootBot):
+    """Steps 1-3 of a tick, without binarising: (state still holding the old bits, the
+    noisy readings float32[S] at the new pose)."""
+    nodes, wheels = control(params, state, widx, inputs_t)
+    arena = params.arena.nearby(state.pos, tick_reach(bot))
     pos, pos_lo, heading, heading_lo, vel = physics.physics_tick(
-        state.pos, state.pos_lo, state.heading, state.heading_lo, state.vel, wheels, params.arena, bot
+        state.pos, state.pos_lo, state.heading, state.heading_lo, state.vel, wheels, arena, bot
     )
     key, sub = jax.random.split(jax.random.wrap_key_data(state.key))
-    r = sensing.add_noise(sub, sensing.readings(pos, heading, params.arena, bot), params.noise)
+    r = sensing.add_noise(sub, sensing.readings(pos, heading, arena, bot), params.noise)
+    new = State(nodes, pos, pos_lo, heading, heading_lo, vel, wheels, state.bits, jnp.asarray(True),
+                jax.random.key_data(key))
+    return new, r
+
+
+def tick(params: Params, state: State, widx: jax.Array | None = None, bot: FootBot = FOOTBOT,
+         inputs_t: jax.Array | None = None):
+    """One control tick (see module doc). Returns (state, Tick).
+
+    widx, inputs_t: `write_index(params.coupling, n)` and `network.planar_inputs(
+    params.network)` when a loop has computed them once (as `rollout` does)."""
+    if widx is None:
+        widx = write_index(params.coupling, state.nodes.shape[0])
+    new, r = _move_and_sense(params, state, widx, inputs_t, bot)
     bits = sensing.binarise(r, params.dual, bot)
-    f = fitness_term(r, wheels, params.saturation)
-    new = State(nodes, pos, pos_lo, heading, heading_lo, vel, wheels, bits, jnp.asarray(True), jax.random.key_data(key))
-    return new, Tick(pos, heading, r, bits, wheels, f)
+    f = fitness_term(r, new.wheels, params.saturation)
+    new = dataclasses.replace(new, bits=bits)
+    return new, Tick(new.pos, new.heading, r, bits, new.wheels, f)
 
 
 @partial(jax.jit, static_argnames=("ticks", "record", "bot"))
@@ -215,11 +240,33 @@ def rollout(params: Params, state: State, ticks: int, record: bool = False, bot:
 
 def _rollout(params: Params, state: State, ticks: int, record: bool = False, bot: FootBot = FOOTBOT):
     widx = write_index(params.coupling, state.nodes.shape[0])
+    inputs_t = bn.planar_inputs(params.network)  # once per rollout, not per tick
 
-    def body(carry, _):
-        st, fsum = carry
-        st, rec = tick(params, st, widx, bot)
-        return (st, fsum + rec.fitness), (rec if record else None)
+    if record:
+        def body(carry, _):
+            st, fsum = carry
+            st, rec = tick(params, st, widx, bot, inputs_t)
+            return (st, fsum + rec.fitness), rec
 
-    (state, fsum), traj = jax.lax.scan(body, (state, jnp.float32(0.0)), None, length=ticks)
-    return state, fsum / ticks, traj
+        (state, fsum), traj = jax.lax.scan(body, (state, jnp.float32(0.0)), None, length=ticks)
+        return state, fsum / ticks, traj
+
+    # The kernel's form of the same loop: the readings are carried to the next iteration,
+    # which binarises them and adds their fitness term (the last term after the loop).
+    # Each reading is then produced for one consumer (the carry); when both the bits and
+    # the fitness consumed it in the iteration that made it, XLA's CPU fusion recomputed
+    # the whole sensing inside each consumer (~1.5x slower at n = 100). The same
+    # operations in the same order: equal bit for bit to the `tick` loop (tests).
+    def fast_body(carry, t):
+        st, r_prev, fsum = carry
+        first = t == 0
+        bits = jnp.where(first, st.bits, sensing.binarise(r_prev, params.dual, bot))
+        fsum = fsum + jnp.where(first, 0.0, fitness_term(r_prev, st.wheels, params.saturation))
+        st, r = _move_and_sense(params, dataclasses.replace(st, bits=bits), widx, inputs_t, bot)
+        return (st, r, fsum), None
+
+    r0 = jnp.zeros(state.bits.shape, jnp.float32)
+    (state, r, fsum), _ = jax.lax.scan(fast_body, (state, r0, jnp.float32(0.0)), jnp.arange(ticks))
+    fsum = fsum + fitness_term(r, state.wheels, params.saturation)
+    state = dataclasses.replace(state, bits=sensing.binarise(r, params.dual, bot))
+    return state, fsum / ticks, None

@@ -26,6 +26,7 @@ from bnjax import adaptation
 from bnjax import config as cfg
 from bnjax.checkpoint import Checkpoints
 from bnjax.grid import ENCODINGS, make_batch
+from bnjax.sharding import per_device, shard
 
 HISTORY_FIELDS = ("fitness", "accepted", "q", "best_fitness")
 
@@ -53,18 +54,6 @@ def _versions() -> dict:
             "scipy": scipy.__version__, "matplotlib": matplotlib.__version__, "python": platform.python_version()}
 
 
-def _shard(tree, batch: int):
-    """Pad the batch axis to the device count and shard it over a 1-D mesh."""
-    ndev = jax.device_count()
-    if ndev == 1:
-        return tree
-    pad = (-batch) % ndev
-    tree = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]) if pad else x, tree)
-    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("replica",))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("replica"))
-    return jax.device_put(tree, sharding)
-
-
 class Run:
     """One experiment in a run directory.
 
@@ -84,9 +73,21 @@ class Run:
             e = exp.protocol.trials
             hist = {"fitness": np.full((b, e), np.nan, np.float32), "accepted": np.zeros((b, e), bool),
                     "q": np.full((b, e), -1, np.int32), "best_fitness": np.full((b, e), np.nan, np.float32)}
-            self.groups[n] = {"rows": rows, "params": _shard(params, b), "life": _shard(life, b), "history": hist,
+            self.groups[n] = {"rows": rows, "params": shard(params, b), "life": shard(life, b), "history": hist,
                               "batch": b}
         self.epoch = 0
+        self._live = {}
+
+    def _live_fn(self, epochs: int):
+        """The jitted chunk of `epochs` epochs, each device on its own replicas."""
+        if epochs not in self._live:
+            protocol = self.protocol
+
+            def chunk(params, life):
+                return jax.vmap(lambda p, lf: adaptation.live(p, lf, protocol, epochs))(params, life)
+
+            self._live[epochs] = per_device(chunk, donate_argnums=(1,))
+        return self._live[epochs]
 
     # ----------------------------------------------------------------- state
     def _tree(self):
@@ -101,7 +102,7 @@ class Run:
         self.epoch = int(tree["epoch"])
         for n, g in self.groups.items():
             t = tree["groups"][f"n{n}"]
-            g["life"] = _shard(jax.tree.map(jnp.asarray, t["life"]), g["batch"])
+            g["life"] = shard(jax.tree.map(jnp.asarray, t["life"]), g["batch"])
             g["history"] = {k: np.asarray(v) for k, v in t["history"].items()}
 
     @classmethod
@@ -161,7 +162,7 @@ class Run:
             e = min(chunk, e_total - self.epoch)
             t0 = time.perf_counter()
             for g in self.groups.values():
-                life, h = adaptation.live_batch(g["params"], g["life"], self.protocol, e)
+                life, h = self._live_fn(e)(g["params"], g["life"])
                 g["life"] = life
                 b = g["batch"]
                 for k in HISTORY_FIELDS:

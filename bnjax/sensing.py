@@ -81,14 +81,33 @@ def ray_directions(heading: jax.Array, bot: FootBot = FOOTBOT) -> jax.Array:
 
 def hit_distances(pos: jax.Array, heading: jax.Array, arena: Arena, bot: FootBot = FOOTBOT) -> jax.Array:
     """float32[S] distance from each ray start (on the body surface) to the first
-    obstacle surface it enters; inf where nothing is entered."""
+    obstacle surface it enters; inf where nothing is entered.
+
+    Boxes are a Python loop of [S]-shaped slab tests (the ray axis innermost, which
+    vectorises; a [S, boxes] broadcast with a small inner axis runs ~1.4x slower).
+    The minimum is exact, so this equals `hit_distances_plain` bit for bit."""
+    d = ray_directions(heading, bot)
+    dx, dy = d[:, 0], d[:, 1]
+    ox = pos[0] + bot.radius * dx
+    oy = pos[1] + bot.radius * dy
+    t = jnp.full(dx.shape, jnp.inf, jnp.float32)
+    for j in range(arena.num_boxes):
+        t = jnp.minimum(t, ray_box_xy(ox, oy, dx, dy, arena.box_lo[j, 0], arena.box_lo[j, 1], arena.box_hi[j, 0],
+                                      arena.box_hi[j, 1]))
+    if arena.num_circles:
+        o = jnp.stack([ox, oy], axis=-1)
+        tc = ray_circle(o[:, None], d[:, None], arena.circle_centre[None], arena.circle_radius[None])
+        t = jnp.minimum(t, tc.min(axis=-1))
+    return t
+
+
+def hit_distances_plain(pos: jax.Array, heading: jax.Array, arena: Arena, bot: FootBot = FOOTBOT) -> jax.Array:
+    """`hit_distances` as one broadcast of rays x obstacles (the plain form)."""
     d = ray_directions(heading, bot)
     o = pos + bot.radius * d  # [S, 2]
     t = jnp.full(d.shape[:1], jnp.inf, jnp.float32)
     if arena.num_boxes:
-        tb = ray_box_xy(o[:, 0:1], o[:, 1:2], d[:, 0:1], d[:, 1:2], arena.box_lo[:, 0], arena.box_lo[:, 1],
-                        arena.box_hi[:, 0], arena.box_hi[:, 1])
-        t = jnp.minimum(t, tb.min(axis=-1))
+        t = jnp.minimum(t, ray_box(o[:, None], d[:, None], arena.box_lo[None], arena.box_hi[None]).min(axis=-1))
     if arena.num_circles:
         tc = ray_circle(o[:, None], d[:, None], arena.circle_centre[None], arena.circle_radius[None])
         t = jnp.minimum(t, tc.min(axis=-1))

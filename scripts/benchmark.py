@@ -51,13 +51,13 @@ def _worker(impl: str, n: int, robots: int, ticks: int, repeats: int) -> dict:
     out = {"impl": impl, "n": n, "robots": robots, "ticks": ticks}
     times = []
     if impl.startswith("bnjax"):
-        from bnjax.runner import _shard
+        from bnjax.sharding import per_device, shard
 
-        params = _shard(jax.vmap(lambda nt, c: robot.make_params(nt, arena, c))(nets, coupling), robots)
-        states = _shard(jax.vmap(lambda k: robot.init_state(k, n))(keys), robots)
+        params = shard(jax.vmap(lambda nt, c: robot.make_params(nt, arena, c))(nets, coupling), robots)
+        states = shard(jax.vmap(lambda k: robot.init_state(k, n))(keys), robots)
         out["devices"] = jax.device_count()
         out["platform"] = jax.default_backend()
-        step = jax.jit(jax.vmap(lambda p, s: robot._rollout(p, s, ticks)[:2]), donate_argnums=(1,))
+        step = per_device(jax.vmap(lambda p, s: robot._rollout(p, s, ticks)[:2]), donate_argnums=(1,))
         t0 = time.perf_counter()
         compiled = step.lower(params, states).compile()
         out["compile_s"] = time.perf_counter() - t0

@@ -1,0 +1,45 @@
+"""Independent replicas over devices: place a batch, and run a batched function on each
+device's rows alone.
+
+Replicas never interact, so each device can run the whole program on its own rows with
+no communication. `per_device` makes that explicit with `jax.shard_map`: left to the
+SPMD partitioner, the flat gather of `network.update` (node values of the whole batch
+laid end to end) made it all-gather every robot's nodes onto every device at every tick,
+a per-tick synchronisation that left two host devices barely faster than one.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+AXIS = "replica"
+
+
+def mesh() -> Mesh:
+    """A 1-D mesh over every device, axis name `AXIS`."""
+    return Mesh(np.array(jax.devices()), (AXIS,))
+
+
+def shard(tree, batch: int):
+    """Pad the leading (batch) axis of every leaf to a multiple of the device count, by
+    repeating row 0, and shard it over `mesh()`. One device: the tree unchanged."""
+    ndev = jax.device_count()
+    if ndev == 1:
+        return tree
+    pad = (-batch) % ndev
+    tree = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]) if pad else x, tree)
+    return jax.device_put(tree, NamedSharding(mesh(), PartitionSpec(AXIS)))
+
+
+def per_device(fn, **jit_kwargs):
+    """jit(fn) where fn maps batched pytrees to batched pytrees (every leaf of every
+    argument and result has the batch as its leading axis). With several devices each
+    runs fn on its own rows of a `shard`-ed batch (`jax.shard_map`), which gives the
+    same numbers as one device running the whole batch."""
+    if jax.device_count() == 1:
+        return jax.jit(fn, **jit_kwargs)
+    spec = PartitionSpec(AXIS)
+    return jax.jit(jax.shard_map(fn, mesh=mesh(), in_specs=spec, out_specs=spec, check_vma=False), **jit_kwargs)
