@@ -18,7 +18,7 @@ if _os.environ.get("BNJAX_CPU_FMA", "0") != "1" and "xla_cpu_max_isa" not in _os
 __version__ = "0.1.0"
 
 from bnjax.adaptation import Life, Trial, decide, epoch, init_life, initial_coupling, live, live_batch, perturb
-from bnjax.arena import Arena, make_arena, paper_arena, with_circles
+from bnjax.arena import Arena, box_depth, make_arena, paper_arena, with_circles
 from bnjax.config import ConfigError, Experiment
 from bnjax.config import load as load_config
 from bnjax.constants import FOOTBOT, FootBot
@@ -28,6 +28,7 @@ from bnjax.physics import physics_tick
 from bnjax.protocol import PRESETS, Protocol, preset
 from bnjax.robot import START_POSE, Params, State, Tick, init_state, make_params, rollout, tick
 from bnjax.sensing import add_noise, binarise, hit_distances, ray_box, ray_circle, readings
+from bnjax.sharding import per_device, shard
 
 __all__ = [
     "FOOTBOT",
@@ -47,6 +48,7 @@ __all__ = [
     "Trial",
     "add_noise",
     "binarise",
+    "box_depth",
     "decide",
     "epoch",
     "hit_distances",
@@ -61,6 +63,7 @@ __all__ = [
     "make_batch",
     "make_params",
     "paper_arena",
+    "per_device",
     "perturb",
     "physics_tick",
     "preset",
@@ -72,6 +75,7 @@ __all__ = [
     "rollout",
     "run_grid",
     "save_network",
+    "shard",
     "tick",
     "to_bnet",
     "update",

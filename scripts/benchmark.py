@@ -137,6 +137,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer ticks and repeats")
     ap.add_argument("--budget", type=float, default=1e6, help="robot-steps per timed run (batched impls)")
     ap.add_argument("--out", default="results/benchmarks")
+    ap.add_argument("--grid-runs", nargs="*", default=[],
+                    help="finished `bnjax run` directories whose whole-grid wall time to add to the table")
     ap.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -163,10 +165,20 @@ def main() -> None:
                 rows.append(row)
                 print(f"{impl:9s} n={n:5d} R={row['robots']:6d}  {row['robot_steps_per_s']:12.4g} robot-steps/s  "
                       f"compile {row['compile_s']:6.2f} s  peak {row['peak_rss_mb']:7.0f} MB", flush=True)
-    _write(rows, out)
+    _write(rows, out, [_grid_run(d) for d in args.grid_runs])
 
 
-def _write(rows, out: Path) -> None:
+def _grid_run(directory: str) -> dict:
+    """Whole-grid throughput of a finished CLI run (its metadata.json)."""
+    meta = json.loads((Path(directory) / "metadata.json").read_text())
+    if meta.get("status") != "finished":
+        raise SystemExit(f"{directory}: the run has not finished (status {meta.get('status')!r})")
+    return {"run": Path(directory).name, "name": meta["name"], "robot_steps": meta["robot_steps_done"],
+            "elapsed_s": meta["elapsed_s"], "devices": meta["device_count"], "platform": meta["platform"],
+            "start_time": meta["start_time"]}
+
+
+def _write(rows, out: Path, grids=()) -> None:
     import csv
 
     import matplotlib
@@ -200,8 +212,16 @@ def _write(rows, out: Path) -> None:
             lines.append(f"| {n} | {r} | {f(ref)} | {f(nb)} | {f(bj)} | {f(bf)} | {ratio} | {rref} | "
                          f"{f(bj, 'node_updates_per_s')} | {f(bj, 'compile_s', '{:.1f}')} | {f(bj, 'peak_rss_mb', '{:.0f}')} | "
                          f"{f(nb, 'peak_rss_mb', '{:.0f}')} |")
+    if grids:
+        lines += ["", "Whole grids through the CLI (`bnjax run`: adaptation, history and a checkpoint every chunk "
+                  "included; elapsed time from the run's metadata.json, compile included):", "",
+                  "| run | config | robot-steps | wall time (min) | robot-steps/s | devices | started |",
+                  "|---|---|---|---|---|---|---|"]
+        for g in grids:
+            lines.append(f"| {g['run']} | {g['name']} | {g['robot_steps']:.3g} | {g['elapsed_s'] / 60:.1f} | "
+                         f"{g['robot_steps'] / g['elapsed_s']:.3g} | {g['devices']} {g['platform']} | {g['start_time']} |")
     (out / "benchmark.md").write_text("\n".join(lines) + "\n")
-    (out / "benchmark.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
+    (out / "benchmark.json").write_text(json.dumps({"machine": machine, "rows": rows, "grids": list(grids)}, indent=1))
     with open(out / "benchmark.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=sorted({k for x in rows for k in x}))
         w.writeheader()

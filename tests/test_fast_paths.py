@@ -1,0 +1,138 @@
+"""Every fast kernel path against the plain path it replaces, bit for bit, and the box
+culling that makes a tick look at the near boxes only."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bnjax import network as bn
+from bnjax import physics, robot, sensing
+from bnjax.arena import box_depth, make_arena, paper_arena, with_circles
+from bnjax.constants import FOOTBOT
+
+PAPER = paper_arena()
+#: the paper arena plus two circles (other robots), to cover the circle code too
+WITH_CIRCLES = with_circles(PAPER, jnp.array([[0.9, 0.9], [-0.9, 0.7]]), FOOTBOT.radius)
+
+
+def _random_poses(seed, count, half=1.5):
+    k1, k2 = jax.random.split(jax.random.key(seed))
+    pos = jax.random.uniform(k1, (count, 2), minval=-half, maxval=half)
+    head = jax.random.uniform(k2, (count,), minval=-math.pi, maxval=math.pi)
+    return pos, head
+
+
+@pytest.fixture(scope="module")
+def drive_both():
+    """Poses over 150 ticks of random wheels for advance (kernel) and advance_plain."""
+
+    def run(fn, arena, pos, head, wheels):
+        def one(p, h, w):
+            def body(c, wh):
+                v, om = physics.wheel_velocities(wh)
+                c = fn(*c, v, om, arena)
+                return c, jnp.concatenate([c[0], c[1], c[2][None], c[3][None], c[4]])
+
+            return jax.lax.scan(body, (p, jnp.zeros(2), h, jnp.float32(0), jnp.zeros(3)), w)[1]
+
+        return np.asarray(jax.jit(jax.vmap(one))(pos, head, wheels))
+
+    return run
+
+
+@pytest.mark.parametrize("arena", [PAPER, WITH_CIRCLES], ids=["paper", "circles"])
+def test_scalar_physics_equals_array_physics(drive_both, arena):
+    pos, head = _random_poses(1, 256)
+    wheels = jax.random.bernoulli(jax.random.key(2), 0.6, (256, 150, 2)).astype(jnp.uint8)
+    fast = drive_both(physics.advance, arena, pos, head, wheels)
+    plain = drive_both(physics.advance_plain, arena, pos, head, wheels)
+    np.testing.assert_array_equal(fast, plain)
+    assert np.abs(np.diff(fast[:, :, 0], axis=1)).max() > 0  # they did move
+
+
+@pytest.mark.parametrize("arena", [PAPER, WITH_CIRCLES], ids=["paper", "circles"])
+def test_per_box_sensing_equals_broadcast_sensing(arena):
+    pos, head = _random_poses(3, 4000, half=1.6)
+    fast = jax.jit(jax.vmap(lambda p, h: sensing.hit_distances(p, h, arena)))(pos, head)
+    plain = jax.jit(jax.vmap(lambda p, h: sensing.hit_distances_plain(p, h, arena)))(pos, head)
+    np.testing.assert_array_equal(np.asarray(fast), np.asarray(plain))
+    assert np.isfinite(np.asarray(fast)).mean() > 0.5
+
+
+def test_box_depth_counts():
+    assert PAPER.cull_boxes == 2 and PAPER.cull_reach == pytest.approx(0.2)  # a corner: two walls
+    lo, hi = np.asarray(PAPER.box_lo), np.asarray(PAPER.box_hi)
+    assert box_depth(lo, hi, 0.0) == 2  # the walls overlap at the corners
+    assert box_depth(lo, hi, 0.5) == 3  # 0.5 m joins the central box to the two walls by its corner
+    # three unit boxes in an L, 0.1 m apart: a disk of 0.1 m at the inner corner meets all three
+    lo3 = np.array([[0.0, 0.0], [1.1, 0.0], [0.0, 1.1]])
+    assert box_depth(lo3, lo3 + 1.0, 0.1) == 3
+    assert box_depth(lo3, lo3 + 1.0, 0.04) == 1
+    assert make_arena(boxes=[(0, 0, 1, 1)]).cull_boxes == 1
+    assert make_arena(boxes=[(0, 0, 1, 1)], cull_reach=0.0).cull_boxes == 0
+
+
+def test_nearby_keeps_the_near_boxes_in_arena_order():
+    near = PAPER.nearby(jnp.array([1.3, 1.35]), robot.tick_reach())  # the +x / +y corner
+    np.testing.assert_array_equal(np.asarray(near.box_lo), np.asarray(PAPER.box_lo)[[0, 2]])
+    near = PAPER.nearby(jnp.array([-1.3, -1.35]), robot.tick_reach())
+    np.testing.assert_array_equal(np.asarray(near.box_hi), np.asarray(PAPER.box_hi)[[1, 3]])
+    assert PAPER.nearby(jnp.zeros(2), 0.5) is PAPER  # beyond the reach it was computed for: no culling
+    assert paper_arena(cull_reach=0.0).nearby(jnp.zeros(2), 0.1).num_boxes == 5
+
+
+@jax.jit
+def _tick_parts(arena, pos, head, vel, wheels, key):
+    """One tick's physics and readings with the arena culled and whole."""
+    out = []
+    for a in (arena.nearby(pos, robot.tick_reach()), arena):
+        p, plo, h, hlo, v = physics.physics_tick(pos, jnp.zeros(2), head, jnp.float32(0), vel, wheels, a)
+        r = sensing.add_noise(key, sensing.readings(p, h, a), 0.01)
+        out.append(jnp.concatenate([p, plo, h[None], hlo[None], v, r]))
+    return out
+
+
+@settings(max_examples=150, deadline=None)
+@given(x=st.floats(-1.5, 1.5), y=st.floats(-1.5, 1.5), h=st.floats(-math.pi, math.pi),
+       speed=st.floats(0, FOOTBOT.wheel_speed), direction=st.floats(-math.pi, math.pi),
+       wheels=st.sampled_from([(0, 0), (0, 1), (1, 0), (1, 1)]), seed=st.integers(0, 2**30))
+def test_culling_is_exact(x, y, h, speed, direction, wheels, seed):
+    """Anywhere (inside obstacles too) and at any carried speed up to the wheel speed, a
+    tick with the near boxes only gives the same pose, velocity and readings."""
+    vel = jnp.array([speed * math.cos(direction), speed * math.sin(direction), 0.0], jnp.float32)
+    culled, whole = _tick_parts(PAPER, jnp.array([x, y], jnp.float32), jnp.float32(h), vel,
+                                jnp.array(wheels, jnp.uint8), jax.random.key(seed))
+    np.testing.assert_array_equal(np.asarray(culled), np.asarray(whole))
+
+
+@pytest.mark.parametrize("dual,saturation", [(False, 1.0), (True, 0.9)])
+def test_fast_rollout_equals_tick_loop(dual, saturation):
+    """rollout's kernel form (readings carried to the next iteration) against the plain
+    loop of `tick` (record=True): final state and trial fitness, bit for bit, from a
+    fresh life (first tick unprimed) and from the middle of one."""
+    keys = jax.random.split(jax.random.key(11), 16)
+    nets = jax.vmap(lambda k: bn.random_network(k, 100, 0.5))(keys)
+    params = jax.vmap(lambda nt: robot.make_params(nt, PAPER, jnp.arange(24), dual=dual, saturation=saturation))(nets)
+    states = jax.vmap(lambda k: robot.init_state(k, 100))(keys)
+    fast = jax.jit(jax.vmap(lambda p, s: robot._rollout(p, s, 300)[:2]))
+    plain = jax.jit(jax.vmap(lambda p, s: robot._rollout(p, s, 300, record=True)[:2]))
+    for _ in range(2):
+        a, b = fast(params, states), plain(params, states)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        states = a[0]
+    assert float(jnp.max(a[1])) > 0
+
+
+def test_planar_inputs():
+    net = bn.random_network(jax.random.key(0), 50, 0.5)
+    t = bn.planar_inputs(net)
+    assert t.dtype == jnp.uint16 and t.shape == (3, 50)
+    np.testing.assert_array_equal(np.asarray(t).T, np.asarray(net.inputs))
+    x = jax.random.bernoulli(jax.random.key(1), 0.5, (50,)).astype(jnp.uint8)
+    np.testing.assert_array_equal(np.asarray(bn.update(net, x, t)), np.asarray(bn.update_plain(net, x)))
