@@ -4,8 +4,8 @@
 #   REPLICAS_AUTHORS=100 REPLICAS_PAPER=1000 bash scripts/reproduce.sh   # the full experiments
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RA=${REPLICAS_AUTHORS:-50}
-RP=${REPLICAS_PAPER:-40}
+RA=${REPLICAS_AUTHORS:-100}
+RP=${REPLICAS_PAPER:-200}
 RUNS=${RUNS:-runs}
 run() {  # run or resume a run directory
   local cfg=$1 out=$2; shift 2
