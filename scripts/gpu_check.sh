@@ -10,7 +10,7 @@ python3 -m pip install -q -e ".[dev]" "jax[cuda12]" 2>&1 | tail -2
 python3 -c "import jax; print(jax.devices())" | tee "$OUT/devices.txt"
 export PYTHONUNBUFFERED=1
 # tests that exercise the kernels (the CLI/multi-device tests are CPU-specific)
-timeout 240 python3 -m pytest -q tests/test_robot.py tests/test_grid.py tests/test_adaptation.py 2>&1 | tee "$OUT/tests.log" | tail -3
+timeout 240 python3 -m pytest -q tests/test_robot.py tests/test_fast_paths.py tests/test_grid.py tests/test_adaptation.py 2>&1 | tee "$OUT/tests.log" | tail -3
 # the same small grid on CPU and GPU: sensor bits, decisions and best fitness compared
 timeout 200 python3 - <<'PY' 2>&1 | tee "$OUT/cpu_vs_gpu.txt"
 import bnjax, jax, numpy as np
