@@ -76,6 +76,8 @@ class Arena:
 #: Default culling reach (m): a foot-bot's body plus sensor range plus one tick's travel
 #: (0.085 + 0.1 + 0.005 m), with 1 cm to spare.
 DEFAULT_CULL_REACH = 0.2
+#: Above this many boxes `make_arena` skips the culling count (its cost grows as nb^3).
+MAX_CULL_BOXES = 256
 
 
 def box_depth(lo: np.ndarray, hi: np.ndarray, reach: float) -> int:
@@ -103,7 +105,8 @@ def make_arena(boxes=(), circles=(), cull_reach: float = DEFAULT_CULL_REACH) -> 
     Args:
       boxes: sequence of (cx, cy, size_x, size_y): box centre and full side lengths (m).
       circles: sequence of (cx, cy, radius) (m).
-      cull_reach: radius (m) for the exact box culling of `Arena.nearby` (0: none).
+      cull_reach: radius (m) for the exact box culling of `Arena.nearby` (0: none). Arenas
+        of more than `MAX_CULL_BOXES` boxes are not culled (`box_depth` is O(nb^3)).
     Raises:
       ValueError if a size or radius is not positive, naming the obstacle.
     """
@@ -118,7 +121,7 @@ def make_arena(boxes=(), circles=(), cull_reach: float = DEFAULT_CULL_REACH) -> 
     half = boxes[:, 2:] / 2
     lo = (boxes[:, :2] - half).astype(np.float32)
     hi = (boxes[:, :2] + half).astype(np.float32)
-    depth = box_depth(lo, hi, cull_reach) if cull_reach > 0 and len(boxes) <= 256 else 0
+    depth = box_depth(lo, hi, cull_reach) if cull_reach > 0 and len(boxes) <= MAX_CULL_BOXES else 0
     return Arena(
         box_lo=jnp.asarray(lo),
         box_hi=jnp.asarray(hi),

@@ -129,10 +129,10 @@ def advance(pos, pos_lo, heading, heading_lo, vel, v, omega, arena: Arena, bot: 
                for j in range(arena.num_circles)]
 
     def substep(carry, _):
-        px, py, px_lo, py_lo, h, h_lo, vx, vy, _om = carry
+        px, py, px_lo, py_lo, h, h_lo, vx, vy, om = carry
         px, px_lo = two_sum(px, px_lo, vx * h_dt)
         py, py_lo = two_sum(py, py_lo, vy * h_dt)
-        h, h_lo = two_sum(h, h_lo, _om * h_dt)
+        h, h_lo = two_sum(h, h_lo, om * h_dt)
         wx, wy = tx, ty
         for d, nx, ny in _contacts_xy(px, py, boxes, circles):
             u = wx * nx + wy * ny
@@ -143,7 +143,7 @@ def advance(pos, pos_lo, heading, heading_lo, vel, v, omega, arena: Arena, bot: 
             active = (d > 0) & (d < bot.radius) & (u < 0)
             wx = jnp.where(active, gx * ratio, wx)
             wy = jnp.where(active, gy * ratio, wy)
-        return (px, py, px_lo, py_lo, h, h_lo, wx, wy, omega), None
+        return (px, py, px_lo, py_lo, h, h_lo, wx, wy, omega), None  # then the commanded turn rate
 
     carry = (pos[0], pos[1], pos_lo[0], pos_lo[1], heading, heading_lo, vel[0], vel[1], vel[2])
     (px, py, px_lo, py_lo, h, h_lo, wx, wy, om), _ = jax.lax.scan(substep, carry, None, length=bot.substeps,
