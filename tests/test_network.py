@@ -25,6 +25,34 @@ def test_truth_table_lookup():
     assert np.asarray(bn.update(net, x)).tolist() == [0, 1, 1, 0]
 
 
+def test_truth_table_index_weights_are_asymmetric():
+    """MODEL.md: index = x1 + 2*x2 + 4*x3. Node 0 computes x1 AND NOT x2 (asymmetric in
+    x1 and x2) and node 1 the table whose only 1 is at index 1 + 4 = 5 (x1 and x3, not
+    x2): every input combination, so swapping any two weights changes an output."""
+    inputs = np.array([[2, 3, 4], [2, 3, 4], [0, 1, 3], [0, 1, 2], [0, 1, 2]])
+    tables = np.zeros((5, 8), int)
+    tables[0] = [(j & 1) & (1 - ((j >> 1) & 1)) for j in range(8)]
+    tables[1, 5] = 1
+    net = bn.BooleanNetwork.from_arrays(inputs, tables, outputs=(0, 1))
+    for x1 in (0, 1):
+        for x2 in (0, 1):
+            for x3 in (0, 1):
+                x = jnp.array([0, 0, x1, x2, x3], jnp.uint8)
+                out = np.asarray(bn.update(net, x))
+                assert out[0] == (x1 and not x2), (x1, x2, x3)
+                assert out[1] == (x1 and not x2 and x3), (x1, x2, x3)
+
+
+def test_pack_bit_order_is_the_table_index():
+    """Bit j of a packed table is entry j (index x1 + 2 x2 + 4 x3): a single 1 at entry j
+    packs to 2**j, pinned from outside the packing code."""
+    for j in range(8):
+        t = np.zeros(8, bool)
+        t[j] = True
+        assert int(bn.pack_tables(t)) == 2**j
+        assert bn.unpack_tables(np.uint8(2**j)).tolist() == t.tolist()
+
+
 def test_pack_unpack_roundtrip():
     t = np.random.default_rng(0).integers(0, 2, (50, 8)).astype(bool)
     assert (bn.unpack_tables(bn.pack_tables(t)) == t).all()
