@@ -93,6 +93,9 @@ EXPERIMENT_FILE = "experiment.argos"
 CONTROLLER_FILE = "bn_controller.lua"
 LOG_FILE = "bn_log.csv"
 README_FILE = "README.md"
+#: The exported robot in bnjax's own terms (network, arena, coupling, sensing fields), so
+#: that `import-log` needs the export directory only, not the run it came from.
+ROBOT_FILE = "robot.npz"
 
 #: ARGoS's control rate for bnjax's dt = 0.1 s.
 TICKS_PER_SECOND = 10
@@ -1179,8 +1182,46 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
                 "fitness_in_bnjax": float(hist["fitness"][row, epoch]),
                 "nodes": np.asarray(start.nodes).tolist(), "coupling": np.asarray(params.coupling).tolist()}
         (d / EXPORT_INFO).write_text(json.dumps(info, indent=1))
+        save_robot(d / ROBOT_FILE, params)
         written.append(d)
     return written
+
+
+def save_robot(path, params) -> None:
+    """Write a trial's `robot.Params` to `path` (.npz): the network, the arena, the
+    coupling and the sensing fields, every array as it is in the kernel (float32, packed
+    tables), so `load_robot` rebuilds the same params bit for bit."""
+    net, ar = params.network, params.arena
+    arrays = dict(inputs=net.inputs, tables=net.tables, outputs=net.outputs, box_lo=ar.box_lo, box_hi=ar.box_hi,
+                  circle_centre=ar.circle_centre, circle_radius=ar.circle_radius, coupling=params.coupling,
+                  dual=params.dual, noise=params.noise, saturation=params.saturation, threshold=params.threshold,
+                  wheel_speed=params.wheel_speed)
+    arrays = {k: np.asarray(v) for k, v in arrays.items()}
+    arrays["cull"] = np.asarray([ar.cull_reach, ar.cull_boxes], np.float64)
+    np.savez(path, **arrays)
+
+
+def load_robot(path):
+    """The `robot.Params` that `save_robot` wrote."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from bnjax import network as bn
+    from bnjax import robot
+    from bnjax.arena import Arena
+
+    with np.load(path) as f:
+        a = {k: f[k] for k in f.files}
+    net = bn.BooleanNetwork(jnp.asarray(a["inputs"]), jnp.asarray(a["tables"]), jnp.asarray(a["outputs"]))
+    arena = Arena(jnp.asarray(a["box_lo"]), jnp.asarray(a["box_hi"]), jnp.asarray(a["circle_centre"]),
+                  jnp.asarray(a["circle_radius"]), cull_reach=float(a["cull"][0]), cull_boxes=int(a["cull"][1]))
+    p = robot.make_params(net, arena, a["coupling"], dual=bool(a["dual"]), noise=float(a["noise"]),
+                          saturation=float(a["saturation"]), threshold=float(a["threshold"]),
+                          wheel_speed=float(a["wheel_speed"]))
+    # the float32 values exactly as saved (make_params takes Python floats)
+    return dataclasses.replace(p, noise=jnp.asarray(a["noise"]), saturation=jnp.asarray(a["saturation"]),
+                               threshold=jnp.asarray(a["threshold"]), wheel_speed=jnp.asarray(a["wheel_speed"]))
 
 
 def comparison_rollout(export_dir, steps: int):
@@ -1197,8 +1238,11 @@ def comparison_rollout(export_dir, steps: int):
 
     d = Path(export_dir)
     info = json.loads((d / EXPORT_INFO).read_text())
-    exp, hist, _ = rundir.load(info["run"])
-    params, _, _, _ = rundir.replay_start(info["run"], exp, hist, info["row"], info["trial"])
+    if (d / ROBOT_FILE).exists():
+        params = load_robot(d / ROBOT_FILE)
+    else:  # an export written before robot.npz existed: rebuild from its run
+        exp, hist, _ = rundir.load(info["run"])
+        params, _, _, _ = rundir.replay_start(info["run"], exp, hist, info["row"], info["trial"])
     params = dataclasses.replace(params, noise=jnp.float32(info["noise"]))
     st = robot.init_state(jax.random.key(0), info["n"], tuple(info["pose"]))
     st = dataclasses.replace(st, nodes=jnp.asarray(info["nodes"], jnp.uint8))

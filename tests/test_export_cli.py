@@ -68,6 +68,21 @@ def test_export_then_import_log_round_trip(run, tmp_path):
     assert len(cyl) == 1 and float(cyl[0].get("radius")) == pytest.approx(0.15)
     assert len(root.findall("arena/box")) == 5  # four walls and the central box
     assert "argos3 -c experiment.argos" in (d / "README.md").read_text()
+    # the export holds the robot itself: the same params as the run's, leaf for leaf, so
+    # import-log no longer needs the run directory (pointed elsewhere below)
+    import jax
+
+    from bnjax import rundir
+
+    exp, hist, _ = rundir.load(run)
+    p_run = rundir.replay_start(run, exp, hist, info["row"], "best")[0]
+    p_exp = export.load_robot(d / "robot.npz")
+    assert jax.tree.structure(p_run) == jax.tree.structure(p_exp)
+    for a, b in zip(jax.tree.leaves(p_run), jax.tree.leaves(p_exp)):
+        assert np.asarray(a).dtype == np.asarray(b).dtype
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    info["run"] = str(tmp_path / "moved-away")
+    (d / "export.json").write_text(json.dumps(info))
     # the stand-in for ARGoS: bnjax's rollout from the exported start drives the Lua controller
     rec, _ = export.comparison_rollout(d, 600)
     rec = type(rec)(*[np.asarray(x) for x in rec])
