@@ -132,11 +132,14 @@ class Run:
 
         return json.loads((self.out / "metadata.json").read_text())
 
-    def execute(self, progress: bool = True, stop_after: int | None = None, on_eta=None) -> None:
+    def execute(self, progress: bool = True, stop_after: int | None = None, on_eta=None,
+                pending_stop=None) -> None:
         """Run the remaining epochs chunk by chunk, checkpointing after each chunk.
 
         stop_after: stop (with a checkpoint) once this many epochs are done (for tests).
         on_eta: called once after the first chunk with (robot-steps planned, seconds left).
+        pending_stop: called after every checkpoint; an exception it returns is raised
+          there (the CLI's record of signals received, in case one was swallowed).
         """
         g = self.grid
         e_total = g.trials
@@ -166,6 +169,9 @@ class Run:
                     left = self.exp.robot_steps - done_steps
                     on_eta(self.exp.robot_steps, left / max(steps / max(dt, 1e-9), 1.0))
                 first = False
+                stop = pending_stop() if pending_stop is not None else None
+                if stop is not None:
+                    raise stop
         finally:
             bar.close()
             ck.close()

@@ -243,3 +243,25 @@ def test_full_disk_names_the_path(tmp_path, monkeypatch):
     with pytest.raises(rundir.RunDirError, match=rf"no space left on the device while writing {tmp_path}/metadata.json"):
         rundir.write_atomic(tmp_path / "metadata.json", "{}")
     assert not (tmp_path / "metadata.json").exists()
+
+
+def test_a_swallowed_signal_still_stops_at_the_next_checkpoint(tmp_path):
+    """The CLI records every SIGINT/SIGTERM; if library code caught the exception the
+    handler raised, the runner raises it after the next checkpoint (here the record says
+    a signal came before epoch 1 ended): the run stops at epoch 1 of 6, resumable."""
+    from bnjax.runner import Run
+
+    exp = cfg.load(_config(tmp_path))
+    run = Run.create(exp, tmp_path / "r")
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run.execute(progress=False, pending_stop=lambda: KeyboardInterrupt())
+    finally:
+        run.close()
+    meta = json.loads((tmp_path / "r" / "metadata.json").read_text())
+    assert meta["epochs_done"] == 1 and meta["status"] == "running"
+    run = Run.open(tmp_path / "r")
+    try:
+        assert run.epoch == 1
+    finally:
+        run.close()
