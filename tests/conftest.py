@@ -1,8 +1,23 @@
+import atexit
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-from hypothesis import settings
+# One persistent XLA compilation cache for the whole test session, fresh each session:
+# the CLI tests start ~30 `bnjax` processes that compile the same few programs, and a
+# cache hit replaces a compile (a small run's process: 26 s -> 11 s on this 2-core CPU).
+# It changes no number (the same executable is loaded instead of rebuilt). Set before
+# JAX is imported; subprocesses inherit it through the environment.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="bnjax_test_xla_cache_")
+    atexit.register(shutil.rmtree, _cache, True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+
+from hypothesis import settings  # noqa: E402
 
 settings.register_profile("ci", max_examples=25, deadline=None)
 settings.load_profile("ci")

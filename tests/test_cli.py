@@ -151,17 +151,6 @@ def test_results_csv_rows(uninterrupted):
             assert f[8] == f"{h['fitness'][i, 0]:.6g}" and f[9] == f"{h['fitness'][i, 11]:.6g}"
 
 
-def test_multi_device_gives_same_numbers(uninterrupted, tmp_path):
-    """8 forced host devices shard the replicas; the numbers are those of one device."""
-    full, cfg = uninterrupted
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=8")
-    r = bnjax("run", str(cfg), "--out", str(tmp_path / "sharded"), "--no-progress", env=env)
-    assert r.returncode == 0, r.stderr
-    a, b = _arrays(full), _arrays(tmp_path / "sharded")
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-
-
 def test_import_does_not_start_jax_backend():
     """The CLI sets XLA flags (host devices, ISA cap) after importing bnjax: importing must
     not initialise JAX's backend, or the flags are silently ignored."""
@@ -172,8 +161,9 @@ def test_import_does_not_start_jax_backend():
 
 
 def test_resume_on_another_device_count(uninterrupted, tmp_path):
-    """A run on 3 devices (8 replicas padded to 9) resumed from an earlier checkpoint on 1
-    device finishes with the uninterrupted numbers."""
+    """A run on 3 forced host devices (8 replicas padded to 9) gives the numbers of the
+    uninterrupted 2-device run; resumed from an earlier checkpoint on 1 device it finishes
+    with them again (one, two and three devices agree)."""
     import shutil
 
     full, cfg = uninterrupted
@@ -181,6 +171,9 @@ def test_resume_on_another_device_count(uninterrupted, tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3")
     r = bnjax("run", str(cfg), "--out", str(run), "--no-progress", env=env)
     assert r.returncode == 0, r.stderr
+    a, b = _arrays(full), _arrays(run)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     shutil.rmtree(run / "checkpoints" / "12")  # back to the checkpoint after epoch 11
     (run / "metadata.json").write_text((run / "metadata.json").read_text().replace('"finished"', '"running"'))
     r = bnjax("resume", str(run), "--no-progress", env=dict(os.environ, BNJAX_CPU_DEVICES="1"))

@@ -45,14 +45,11 @@ def test_pure_rotation_rate():
     vr, vl = 0.05, -0.05
     omega = (vr - vl) / FOOTBOT.axle
 
-    @jax.jit
-    def spin(h):
-        c = (jnp.zeros(2), jnp.zeros(2), h, jnp.float32(0.0), jnp.zeros(3))
-        for _ in range(11):
-            c = physics.advance(*c, jnp.float32(0.0), jnp.float32(omega), EMPTY)
-        return c
-
-    p, _, h, hlo, _ = spin(jnp.float32(0.3))
+    step = jax.jit(physics.advance)  # one tick compiled once, called 11 times (unrolling 11 ticks took 25 s)
+    c = (jnp.zeros(2), jnp.zeros(2), jnp.float32(0.3), jnp.float32(0.0), jnp.zeros(3))
+    for _ in range(11):
+        c = step(*c, jnp.float32(0.0), jnp.float32(omega), EMPTY)
+    p, _, h, hlo, _ = c
     # 11 ticks = 110 substeps, the first at the carried omega 0
     assert float(h + hlo) == pytest.approx(0.3 + omega * 0.001 * 109 * 10, abs=1e-6)
     assert np.allclose(np.asarray(p), 0.0)
