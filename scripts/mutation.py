@@ -93,6 +93,10 @@ MUTANTS = [
      "            if False:", ["tests/test_rundir.py::test_checkpoint_of_another_config_is_refused"], None),
     ("checkpoint restores the oldest step", "bnjax/checkpoint.py", "for step in reversed(self.steps()):",
      "for step in self.steps():", ["tests/test_cli.py::test_sigkill_then_resume_is_bit_identical"], None),
+    ("circle rays see the far root", "bnjax/sensing.py", "t0 = -b - sq", "t0 = -b + sq",
+     ["tests/test_sensing.py", "tests/test_robot.py"], None),
+    ("circle contacts measured from the centre", "bnjax/physics.py", "out.append((dc - r, dx * inv, dy * inv))",
+     "out.append((dc, dx * inv, dy * inv))", ["tests/test_physics.py", "tests/test_robot.py"], None),
     ("replica count cell order", "bnjax/grid.py", 'rows["replica"].append(r)', 'rows["replica"].append(r + 1)',
      ["tests/test_grid.py"], None),
 ]
