@@ -198,8 +198,12 @@ def test_signals_stop_cleanly_and_resume_finishes(tmp_path, sig, code, word):
     143 / 130, the lock released, the directory resumable to the end."""
     c = _config(tmp_path, trials=40)
     run = tmp_path / "sig"
+    # SIGINT at its default in the child: a shell without job control starts background
+    # jobs (`pytest ... &`) with SIGINT ignored, the child inherits that, and Python then
+    # (rightly) leaves Ctrl-C ignored, so the run would finish with exit 0
     proc = subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(c), "--out", str(run), "--no-progress"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 240
     while time.time() < deadline and not (run / "checkpoints" / "2").exists():
         time.sleep(0.05)
