@@ -23,6 +23,10 @@ commands:
   import-log EXPORT [--log F]
                          compare the log the exported controller wrote in ARGoS with bnjax's rollout
                          from the same start, tick by tick (first divergent tick, bits, fitness, pose)
+  analyse DIR [--out D]  replay the best coupling of every replica of a finished run and measure it
+                         (sensitivity, Derrida slopes, attractors, closed-loop sensitivity, overwrites,
+                         information of the wheel, state and sensor streams, integrated information):
+                         analysis.csv, analysis.json and figures in DIR/analysis; resumable
   report DIR [--out D]   figures (boxplots against the swept fields, best-so-far curves, best-trial
                          trajectories in the run's own arena, a GIF) and statistics (medians, quartiles,
                          fraction > 0.7, pairwise rank-sum tests) of a finished or partial run
@@ -55,8 +59,28 @@ def _use_all_cores() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
 
 
+#: Signals received, in order. The handlers raise at once (the current chunk is dropped,
+#: the last checkpoint is intact); the runner also checks this list after every
+#: checkpoint, so a signal whose exception some library code caught and dropped still
+#: stops the run at the next chunk boundary instead of being lost.
+_RECEIVED: list[int] = []
+
+
 def _on_sigterm(signum, frame):
+    _RECEIVED.append(signum)
     raise Terminated()
+
+
+def _on_sigint(signum, frame):
+    _RECEIVED.append(signum)
+    raise KeyboardInterrupt()
+
+
+def _pending_stop():
+    """The exception of the first signal received, or None (see `_RECEIVED`)."""
+    if not _RECEIVED:
+        return None
+    return KeyboardInterrupt() if _RECEIVED[0] == signal.SIGINT else Terminated()
 
 
 def main(argv=None) -> int:
@@ -91,6 +115,25 @@ def main(argv=None) -> int:
     p_rep.add_argument("dir")
     p_rep.add_argument("--out", default=None, help="where to write (default DIR/report)")
     p_rep.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    p_an = sub.add_parser("analyse", help="measure the best coupling of every replica of a finished run")
+    p_an.add_argument("dir")
+    p_an.add_argument("--out", default=None, help="where to write (default DIR/analysis); rerun to resume")
+    p_an.add_argument("--rows", default=None,
+                      help="history rows ('3,7'), 'best:N,BIAS,ENC' or 'median:N,BIAS,ENC' (default: all)")
+    p_an.add_argument("--trials", type=int, default=1,
+                      help="consecutive trials replayed with the best coupling (trial 1 is the best trial)")
+    p_an.add_argument("--history", type=int, default=2, help="history length k of the information measures")
+    p_an.add_argument("--estimator", choices=["miller-madow", "plugin"], default="miller-madow")
+    p_an.add_argument("--surrogates", type=int, default=0, help="shuffled surrogates per information measure")
+    p_an.add_argument("--internal-nodes", type=int, default=None,
+                      help="nodes of the integrated information (default: the largest of 4, 3, 2 the data allow)")
+    p_an.add_argument("--derrida-samples", type=int, default=1000, help="pairs per distance of the Derrida maps")
+    p_an.add_argument("--attractor-starts", type=int, default=100, help="random starts of the attractor search")
+    p_an.add_argument("--max-steps", type=int, default=10_000, help="step cap of the attractor search")
+    p_an.add_argument("--strict", action="store_true",
+                      help="refuse, instead of writing NaN and a reason, when a replica's data are too few for a "
+                           "measure")
+    p_an.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
         _use_all_cores()
@@ -103,6 +146,9 @@ def main(argv=None) -> int:
     from bnjax.rundir import RunDirError
 
     signal.signal(signal.SIGTERM, _on_sigterm)
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _on_sigint)
+    _RECEIVED.clear()
     run = None
     try:
         if args.command == "run":
@@ -112,7 +158,7 @@ def main(argv=None) -> int:
             check_plan(exp)
             t = time.perf_counter()
             run = Run.create(exp, args.out)
-            run.execute(progress=not args.no_progress, on_eta=_print_eta)
+            run.execute(progress=not args.no_progress, on_eta=_print_eta, pending_stop=_pending_stop)
             print(f"finished {exp.name}: {exp.robot_steps:.3g} robot-steps in {time.perf_counter() - t:.1f} s "
                   f"-> {args.out}")
         elif args.command == "resume":
@@ -120,7 +166,7 @@ def main(argv=None) -> int:
 
             run = Run.open(args.dir, restart=args.restart)
             print(f"resuming {run.exp.name} at epoch {run.epoch}/{run.grid.trials}")
-            run.execute(progress=not args.no_progress)
+            run.execute(progress=not args.no_progress, pending_stop=_pending_stop)
         elif args.command == "export":
             from bnjax import export, rundir
 
@@ -135,6 +181,22 @@ def main(argv=None) -> int:
             cmp = export.import_log(args.export_dir, args.log)
             print(cmp.summary())
             return 0 if cmp.ok else 1
+        elif args.command == "analyse":
+            from bnjax.analyse import ReplayMismatch, analyse_run
+
+            try:
+                paths = analyse_run(args.dir, args.out, rows=args.rows, trials=args.trials, history=args.history,
+                                    estimator=args.estimator, surrogates=args.surrogates,
+                                    internal_nodes=args.internal_nodes, derrida_samples=args.derrida_samples,
+                                    attractor_starts=args.attractor_starts, max_steps=args.max_steps,
+                                    strict=args.strict, progress=not args.no_progress)
+            except ReplayMismatch as e:
+                print(f"bnjax analyse: replay error: {e}", file=sys.stderr)
+                return 1
+            except (KeyboardInterrupt, Terminated):
+                print("bnjax analyse: the rows done so far are kept; the same command continues", file=sys.stderr)
+                raise
+            print("wrote:\n  " + "\n  ".join(str(p) for p in paths))
         elif args.command == "report":
             from bnjax.report import report
             from bnjax.rundir import Lock

@@ -1,0 +1,256 @@
+"""`bnjax analyse` on a tiny finished run: one row per replica, the replayed best trial
+equal to the stored one, the measures equal to `bnjax.analysis` called directly on the
+same replay, resume, refusals, and the command line.
+
+The run and the analysis are module fixtures and every call shares one set of shapes
+(batch 2, history 1, 100 Derrida pairs, 20 attractor starts), so each program compiles
+once."""
+
+import csv
+import json
+import math
+import shutil
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+CONFIG = """
+[experiment]
+name = "analyse-test"
+preset = "paper"
+seed = 3
+replicas = 2
+
+[network]
+n = 30
+bias = [0.5, 0.79]
+
+[protocol]
+trials = 4
+ticks = 300
+
+[run]
+chunk_epochs = 4
+"""
+
+KW = dict(history=1, derrida_samples=100, attractor_starts=20, max_steps=1000, batch=2, progress=False)
+ALWAYS = ("sensitivity_open", "derrida_open_slope", "attractors_found", "attractor_capped", "sensitivity_closed",
+          "sensitivity_closed_uniform", "derrida_closed_slope", "overwrite_fraction", "overwrite_changed",
+          "wheel_entropy_rate", "wheel_predictive_info", "wheel_active_info", "state_alphabet", "sensor_alphabet",
+          "phi", "replay_fitness", "best_performance")
+OPTIONAL = {"state_entropy_rate": "state_reason", "state_predictive_info": "state_reason",
+            "te_sensors_to_wheels": "te_reason", "te_wheels_to_sensors": "te_reason"}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from bnjax import config as cfg
+    from bnjax.runner import Run
+
+    tmp = tmp_path_factory.mktemp("analyse")
+    (tmp / "c.toml").write_text(CONFIG)
+    r = Run.create(cfg.load(tmp / "c.toml"), tmp / "run")
+    try:
+        r.execute(progress=False)
+    finally:
+        r.close()
+    return tmp / "run"
+
+
+@pytest.fixture(scope="module")
+def analysed(run):
+    from bnjax.analyse import analyse_run
+
+    out = run.parent / "analysis"
+    paths = analyse_run(run, out, **KW)
+    return out, paths
+
+
+def _table(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_one_row_per_replica_with_finite_measures(run, analysed):
+    out, paths = analysed
+    rows = _table(out / "analysis.csv")
+    results = _table(run / "results.csv")
+    assert [int(r["row"]) for r in rows] == [0, 1, 2, 3]
+    for r, res in zip(rows, results):
+        assert (r["n"], r["bias"], r["encoding"], r["replica"]) == (res["n"], res["bias"], res["encoding"],
+                                                                   res["replica"])
+        for c in ALWAYS:
+            assert math.isfinite(float(r[c])), (r["row"], c, r[c])
+        for c, why in OPTIONAL.items():  # finite, or NaN with the refusal's numbers
+            assert math.isfinite(float(r[c])) or "samples are too few" in r[why], (c, r[c], r[why])
+        assert r["estimator"] == "miller-madow" and r["history"] == "1" and r["stream_ticks"] == "300"
+        assert r["samples_rate"] == "299" and r["samples_pi"] == "299"
+        assert len(r["phi_nodes"].split()) == 3  # 299 samples allow 3 internal nodes (4 * 4**3 = 256)
+        # the replayed best trial is the stored best
+        assert r["replay_exact"] == "True"
+        assert np.float32(r["replay_fitness"]) == np.float32(r["best_performance"])
+        assert float(r["replay_fitness"]) == pytest.approx(float(res["best_fitness"]), rel=1e-5, abs=1e-12)
+    info = json.loads((out / "analysis.json").read_text())
+    assert info["status"] == "finished" and info["settings"]["internal_nodes"] == 3
+    assert {"rollout", "derrida_open", "attractors", "derrida_closed", "phi"} <= set(info["timings"])
+    for name in ("analysis.csv", "analysis.json", "correlations.csv", "bias_n30_direct.png",
+                 "performance_n30_direct.png", "sensitivity_direct.png"):
+        assert (out / name) in paths and (out / name).stat().st_size > 0
+    corr = _table(out / "correlations.csv")
+    assert {c["measure"] for c in corr} >= {"sensitivity_open", "phi"}
+
+
+def test_measures_equal_direct_calls_on_the_same_replay(run, analysed):
+    """Row 0, measured again with bnjax.analysis called one network at a time."""
+    import jax
+    import jax.numpy as jnp
+
+    from bnjax import analyse, analysis, robot, rundir
+
+    out, _ = analysed
+    got = _table(out / "analysis.csv")[0]
+    exp, hist, _ = rundir.load(run)
+    params, start, ticks, epoch = rundir.replay_start(run, exp, hist, 0, "best")
+    _, f, rec = robot.rollout(params, start, ticks, record=True)
+    assert np.float32(f) == np.float32(got["replay_fitness"]) == np.float32(hist["fitness"][0, epoch])
+    assert int(got["best_trial"]) == epoch + 1
+    keys = analyse.row_keys(0, 0)
+    net, c = params.network, params.coupling
+    rep = analysis.replay(params, start, rec)
+    att = analysis.attractors(net, keys["attractors"], 20, 1000)
+    ok = ~np.asarray(att.capped)
+    ow = analysis.overwrites(params, start, rep)
+    fed = np.asarray(ow.overwritten) > 0
+    w = analysis.pack_bits(rec.wheels)
+    s = analyse.sensor_count(rec.bits)
+    state = analysis.symbols(rep.nodes)
+    ka, ks = analysis.observed_alphabet(state), analysis.observed_alphabet(s)
+    mm = dict(estimator="miller-madow")
+    kw1, kw2, kw3 = jax.random.split(keys["wheels"], 3)
+    kx1, kx2 = jax.random.split(keys["state"])
+    kt1, kt2 = jax.random.split(keys["te"])
+    x = np.asarray(rep.nodes)
+    varies = np.any(x != x[:1], axis=0)
+    nodes = analyse.internal_nodes_of(net.inputs, net.outputs, c, 3, varies)
+    assert varies[nodes].all() or varies.sum() < 3
+    assert got["phi_nodes"] == " ".join(map(str, nodes))
+    want = {
+        "sensitivity_open": lambda: analysis.average_sensitivity(net),
+        "derrida_open_slope": lambda: analysis.derrida(net, keys["derrida"], tuple(range(1, 11)), 100, 3).slope,
+        "attractors_found": lambda: att.count,
+        "attractor_capped": lambda: att.capped_count,
+        "attractor_transient_mean": lambda: np.asarray(att.transient)[ok].mean(),
+        "attractor_cycle_mean": lambda: np.asarray(att.cycle)[ok].mean(),
+        "sensitivity_closed": lambda: analysis.closed_loop_sensitivity(net, c, rep, "visited"),
+        "sensitivity_closed_uniform": lambda: analysis.closed_loop_sensitivity(net, c, rep, "uniform"),
+        "derrida_closed_slope": lambda: analysis.closed_loop_derrida(net, c, rep, keys["closed_derrida"],
+                                                                     tuple(range(1, 7)), 100, 3).slope,
+        "overwrite_fraction": lambda: np.asarray(ow.overwritten).mean(),
+        "overwrite_changed": lambda: np.asarray(ow.changed)[fed].mean(),
+        "wheel_entropy_rate": lambda: analysis.entropy_rate(w, 4, 1, key=kw1, **mm).value,
+        "wheel_predictive_info": lambda: analysis.predictive_information(w, 4, 1, key=kw2, **mm).value,
+        "wheel_active_info": lambda: analysis.active_information(w, 4, 1, key=kw3, **mm).value,
+        "state_alphabet": lambda: ka,
+        "sensor_alphabet": lambda: ks,
+        "phi": lambda: analysis.integrated_information(rep.nodes[:, jnp.asarray(nodes)], analysis.all_bipartitions(3),
+                                                       1, **mm).phi,
+        # the optional ones: the value, or NaN with the estimator's own refusal as the reason
+        "state_entropy_rate": lambda: analysis.entropy_rate(state, ka, 1, key=kx1, **mm).value,
+        "state_predictive_info": lambda: analysis.predictive_information(state, ka, 1, key=kx2, **mm).value,
+        "te_sensors_to_wheels": lambda: analysis.transfer_entropy(s, w, ks, 4, 1, 1, 1, key=kt1, **mm).value,
+        "te_wheels_to_sensors": lambda: analysis.transfer_entropy(w[1:], s[:-1], 4, ks, 1, 1, 1, key=kt2,
+                                                                  **mm).value,
+    }
+    for name, fn in want.items():
+        try:
+            v = float(fn())
+        except ValueError as e:
+            assert math.isnan(float(got[name])) and str(e) in got[OPTIONAL[name]], name
+            continue
+        assert float(got[name]) == pytest.approx(v, rel=1e-5, abs=1e-6), name
+
+
+def test_internal_nodes_are_the_wheels_and_their_varying_upstream_free_nodes():
+    from bnjax.analyse import internal_nodes_of
+
+    # outputs 7 (reads 6, 5, 0) and 6 (reads 4, 1, 1); node 0 and 1 are sensor-fed;
+    # 5 reads 3, 2, 2; 4 reads 2, 2, 2
+    inputs = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2], [2, 2, 2], [3, 2, 2], [4, 1, 1], [6, 5, 0]]
+    coupling = [0, 1] * 12
+    assert internal_nodes_of(inputs, [7, 6], coupling, 4).tolist() == [7, 6, 5, 4]
+    assert internal_nodes_of(inputs, [7, 6], coupling, 6).tolist() == [7, 6, 5, 4, 2, 3]
+    varies = np.array([1, 1, 1, 1, 0, 1, 1, 0], bool)  # 4 and 7 constant: skipped while others vary
+    assert internal_nodes_of(inputs, [7, 6], coupling, 4, varies).tolist() == [6, 5, 2, 3]
+    assert internal_nodes_of(inputs, [7, 6], coupling, 7, varies).tolist() == [6, 5, 2, 3, 0, 1, 7]
+
+
+def test_resume_after_a_partial_run_gives_the_same_table(run, analysed, tmp_path):
+    from bnjax.analyse import analyse_run
+
+    out, _ = analysed
+    d = tmp_path / "partial"
+    analyse_run(run, d, stop_after=2, **KW)
+    progress = json.loads((d / "progress.json").read_text())
+    assert sorted(progress["rows"]) == ["0", "1"] and not (d / "analysis.csv").exists()
+    assert json.loads((d / "analysis.json").read_text())["status"] == "partial"
+    analyse_run(run, d, **KW)
+    assert (d / "analysis.csv").read_text() == (out / "analysis.csv").read_text()
+    with pytest.raises(ValueError, match=r'other settings \(estimator = "miller-madow" there, "plugin" now; '
+                                         r"derrida_samples = 100 there, 50 now\)"):
+        analyse_run(run, d, **{**KW, "estimator": "plugin", "derrida_samples": 50})
+
+
+def test_bad_input_is_refused_with_its_numbers(run, tmp_path):
+    from bnjax.analyse import analyse_run
+
+    partial = tmp_path / "unfinished"
+    shutil.copytree(run, partial, ignore=shutil.ignore_patterns("analysis*"))
+    meta = json.loads((partial / "metadata.json").read_text())
+    meta["status"] = "running"
+    (partial / "metadata.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="the run is not finished"):
+        analyse_run(partial, tmp_path / "a", **KW)
+    # history 5: the wheel pair's 4**6 joint states need 16384 samples; 300 ticks give 295
+    with pytest.raises(ValueError, match=r"history = 5 \(trials = 1 of 300 ticks\).*295 samples are too few.*"
+                                         r"4\*\*6 = 4096 joint states.*16384 samples"):
+        analyse_run(run, tmp_path / "b", **{**KW, "history": 5})
+    with pytest.raises(ValueError, match=r"internal_nodes = 4 .*299 samples are too few.*1024 samples"):
+        analyse_run(run, tmp_path / "c", **{**KW, "internal_nodes": 4})
+    with pytest.raises(ValueError, match="internal_nodes = 25: .*at most 20 nodes.*n = 30"):
+        analyse_run(run, tmp_path / "c", **{**KW, "internal_nodes": 25})
+    with pytest.raises(ValueError, match=r"--rows 9.*rows 0..3"):
+        analyse_run(run, tmp_path / "d", **{**KW, "rows": "9"})
+    with pytest.raises(ValueError, match="trials = 0"):
+        analyse_run(run, tmp_path / "d", **{**KW, "trials": 0})
+    (tmp_path / "e").mkdir()
+    (tmp_path / "e" / "mine.txt").write_text("x")
+    with pytest.raises(Exception, match="not an analysis directory"):
+        analyse_run(run, tmp_path / "e", **KW)
+
+
+def test_cli_analyse(run, tmp_path, monkeypatch, capsys):
+    from bnjax import cli
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")  # the CLI leaves it as set
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}  # main() installs its own
+    try:
+        d = tmp_path / "cli"
+        args = ["analyse", str(run), "--out", str(d), "--rows", "0,1", "--history", "1", "--derrida-samples", "100",
+                "--attractor-starts", "20", "--max-steps", "1000", "--no-progress"]
+        assert cli.main(args) == 0
+        rows = _table(d / "analysis.csv")
+        assert [r["row"] for r in rows] == ["0", "1"]
+        assert (d / "analysis.json").exists() and (d / "bias_n30_direct.png").exists()
+        assert cli.main(args + ["--estimator", "plugin"]) == 2
+        assert 'estimator = "miller-madow" there, "plugin" now' in capsys.readouterr().err
+        assert cli.main(["analyse", str(run), "--out", str(tmp_path / "x"), "--history", "9"]) == 2
+        assert "history = 9" in capsys.readouterr().err
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+    r = subprocess.run([sys.executable, "-m", "bnjax.cli", "analyse", str(run), "--rows", "best:100,0.5,direct"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--rows" in r.stderr and "no such cell" in r.stderr
