@@ -1164,6 +1164,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
         program = grid.program_of(group)
         cell = exp.cells()[int(hist["cell"][row])]
         adapt = adapt_settings(program.protocol) if mode == "adapt" else {}
+        adapt.pop("ticks", None)  # passed below (the trial's own length, equal to the protocol's)
         pose = (float(start.pos[0]) + float(start.pos_lo[0]), float(start.pos[1]) + float(start.pos_lo[1]),
                 float(start.heading) + float(start.heading_lo))
         level = float(params.noise) if noise is None else float(noise)

@@ -120,3 +120,18 @@ def test_export_bad_input(run, tmp_path):
     (partial / "metadata.json").write_text(json.dumps(meta))
     r = bnjax("export", str(partial), "--replica", "0", "--out", str(tmp_path / "y"))
     assert r.returncode == 2 and "the run is not finished" in r.stderr
+
+
+def test_export_adapt_mode_from_the_cli(run, tmp_path):
+    """--mode adapt writes a controller that continues adapting with the run's protocol
+    (paper preset: distinct_uncoupled perturbation, q in 1..6, strict acceptance, no
+    retest), starting from the best coupling and its fitness."""
+    r = bnjax("export", str(run), "--replica", "0", "--out", str(tmp_path / "a"), "--mode", "adapt")
+    assert r.returncode == 0, r.stderr
+    d = tmp_path / "a" / "row0"
+    lua = (d / "bn_controller.lua").read_text()
+    info = json.loads((d / "export.json").read_text())
+    assert info["mode"] == "adapt"
+    for text in ('perturbation = "distinct_uncoupled"', "q_min = 1,", "q_max = 6,", "trial_ticks = 300,",
+                 'acceptance = "greater"', "retest = false"):
+        assert text in lua, text

@@ -1,0 +1,58 @@
+"""Check exported robots without ARGoS: drive each exported Lua controller, in a real Lua
+interpreter (lupa), with the readings of bnjax's rollout from the exported start (a
+stand-in for ARGoS's `robot` table, the harness of tests/test_export.py), then read the
+log it wrote back with `bnjax import-log`'s comparison. With an export made with
+`--noise 0` the comparison is exact; with the run's noise, bnjax's readings carry bnjax's
+own noise stream, which the stand-in passes to the controller, so it is exact too (in
+ARGoS the noise stream is ARGoS's and only the statistics can agree).
+
+  python scripts/check_export.py results/export/best/row372 [more export dirs] [--ticks 2400]
+
+Needs the development extras (lupa). Prints one line per export.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+
+def check(d: Path, ticks: int) -> str:
+    from test_export import LuaRobot
+
+    from bnjax import export
+
+    info = json.loads((d / export.EXPORT_INFO).read_text())
+    rec, _ = export.comparison_rollout(d, ticks)
+    rec = type(rec)(*[np.asarray(x) for x in rec])
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "log.csv"
+        src = (d / export.CONTROLLER_FILE).read_text().replace(f'"{export.LOG_FILE}"', json.dumps(str(log)))
+        lua = LuaRobot(src, positioning="quaternion")
+        lua.init()
+        lua.run(rec.readings, poses=np.concatenate([rec.pos, rec.heading[:, None]], axis=1))
+        lua.g.destroy()
+        cmp = export.import_log(d, log)
+    return (f"{d}: n = {info['n']}, bias {info['bias']}, replica {info['replica']}, mode {info['mode']}, "
+            f"noise {info['noise']}: {ticks} ticks, {cmp.summary().splitlines()[0]}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dirs", nargs="+", type=Path)
+    ap.add_argument("--ticks", type=int, default=2400)
+    a = ap.parse_args(argv)
+    for d in a.dirs:
+        print(check(d, a.ticks), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
