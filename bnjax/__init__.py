@@ -29,7 +29,7 @@ from bnjax.mechanisms import Functions, Inputs, InputsOutputs, Outputs, Structur
 from bnjax.network import BooleanNetwork, load_network, random_network, save_network, to_bnet, update
 from bnjax.physics import physics_tick
 from bnjax.protocol import Protocol
-from bnjax.robot import START_POSE, Params, State, Tick, init_state, make_params, rollout, tick, trial
+from bnjax.robot import START_POSE, Params, SolverState, State, Tick, init_state, make_params, rollout, tick, trial
 from bnjax.sensing import add_noise, binarise, hit_distances, ray_box, ray_circle, readings
 from bnjax.sharding import per_device, shard
 
@@ -51,6 +51,7 @@ __all__ = [
     "Params",
     "Program",
     "Protocol",
+    "SolverState",
     "State",
     "Structure",
     "Tick",

@@ -99,10 +99,13 @@ def init_life(key, net: BooleanNetwork, arena: Arena, protocol: Protocol, bot: F
               initial_best=-math.inf, temperature=0.0) -> tuple[Life, jax.Array]:
     """A robot at the start of its life: (Life, the initial sensor coupling int32[S]).
 
-    `key` is the replica's life key; initial_best and temperature may be traced."""
+    `key` is the replica's life key; initial_best and temperature may be traced. The
+    robot's state is a `robot.State` or, with `protocol.physics` "dynamics2d", a
+    `robot.SolverState` at rest at the start pose in `arena`; the keys drawn are the same
+    either way (the same networks, couplings, poses and streams: a paired design)."""
     k_sim, k_adapt, k_coupling, k_pose = jax.random.split(key, 4)
     pose = protocol.start if protocol.start_pose == "fixed" else random_pose(k_pose, arena, bot)
-    sim = robot.init_state(k_sim, net.inputs.shape[-2], pose, bot.num_sensors)
+    sim = robot.init_state(k_sim, net.inputs.shape[-2], pose, bot.num_sensors, protocol.physics, arena)
     c0 = initial_coupling(k_coupling, net, protocol.initial_coupling, protocol.coupling_excludes_outputs,
                           bot.num_sensors)
     g0 = protocol.mechanism.init(net, c0)

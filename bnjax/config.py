@@ -12,7 +12,7 @@ fields take the preset's value, see `PRESETS`):
                 cylinders, start_pose ("fixed" | "random"), start = [x, y, heading_deg]
   [network]     n, k, bias, self_loops, output_bias
   [sensing]     encoding ("direct" | "dual"), noise, threshold, saturation
-  [robot]       wheel_speed
+  [robot]       wheel_speed, physics ("rule" | "dynamics2d")
   [protocol]    trials, ticks, acceptance ("greater" | "greater_equal" | "anneal"),
                 retest, initial_best, temperature, schedule, schedule_steps, schedule_rate
   [mechanism]   name ("inputs" | "outputs" | "inputs_outputs" | "structure" |
@@ -23,10 +23,18 @@ fields take the preset's value, see `PRESETS`):
 **Sweeps.** A list where a single value is expected makes the field a grid axis
 (`noise = [0.0, 0.01, 0.05]`). The cells of an experiment are the product of its axes
 (in the order of `FIELDS`). Each field is either *static* (it fixes array shapes or
-control flow: n, k, ticks, trials, the mechanism, the arena...; one compiled program per
-value) or *traced* (a number inside the computation: bias, noise, threshold, saturation,
-wheel speed, output bias, initial best, temperature, and the encoding; vmapped inside one
-program). `Experiment.programs()` groups the cells by their static values.
+control flow: n, k, ticks, trials, the mechanism, the arena, the physics...; one
+compiled program per value) or *traced* (a number inside the computation: bias, noise,
+threshold, saturation, wheel speed, output bias, initial best, temperature, and the
+encoding; vmapped inside one program). `Experiment.programs()` groups the cells by their static values. Under
+`robot.physics = "dynamics2d"` the wheel speed is static too (the solver's drive
+constants are computed from it: one program per wheel speed), so its numbers never
+depend on which other cells share a run.
+
+**Fingerprints.** `Experiment.fingerprint()` hashes every field that changes the numbers.
+A field added after that format was fixed is left out while it holds the value every
+earlier config implied (`FINGERPRINT_DEFAULTS`), so run directories and checkpoints
+written before it existed keep their fingerprint and still resume.
 
 **Keys.** A replica's key derives from (seed, n, bias, encoding, replica index) alone
 (`bnjax.grid.replica_keys`), as it always has, so the stored results reproduce and adding
@@ -57,6 +65,8 @@ PERTURBATIONS = ("distinct_uncoupled", "with_replacement")
 INITIAL_COUPLINGS = ("random", "identity")
 START_POSES = ("fixed", "random")
 LAYOUTS = ("paper", "walls", "none")
+#: `robot.physics`: MODEL.md's velocity rule, or ARGoS's dynamics2d contact solver (bnjax.robot).
+PHYSICS = ("rule", "dynamics2d")
 #: Largest k: truth tables of 2**k entries are packed into one unsigned integer (uint32).
 MAX_K = 5
 
@@ -112,7 +122,8 @@ FIELDS: dict[str, Field] = {
     "sensing.threshold": Field(float, 0.1, traced=True, lo=0.0, hi=1.0, doc="binarisation threshold (bit = reading > threshold, direct)"),
     "sensing.saturation": Field(float, 1.0, traced=True, lo=0.0, hi=1.0, doc="readings above it count as 1 in p_max (1.0: none)"),
     # [robot]
-    "robot.wheel_speed": Field(float, 0.05, traced=True, lo=0.0, hi=0.3, doc="speed of a wheel that is ON (m/s)"),
+    "robot.wheel_speed": Field(float, 0.05, traced=True, lo=0.0, hi=0.3, doc="speed of a wheel that is ON (m/s); static under physics 'dynamics2d'"),
+    "robot.physics": Field(str, "rule", choices=PHYSICS, doc="the body's physics: 'rule', MODEL.md's velocity rule; 'dynamics2d', ARGoS's own contact solver (one robot per arena; slower, see docs/model.md; its wheel speed is static)"),
     # [protocol]
     "protocol.trials": Field(int, 120, lo=1, hi=10_000_000, doc="trials (adaptation epochs) in a life"),
     "protocol.ticks": Field(int, 1200, lo=1, hi=10_000_000, doc="ticks per trial (10 ticks = 1 s)"),
@@ -140,6 +151,11 @@ TABLES = ("experiment",) + tuple(dict.fromkeys(k.split(".")[0] for k in FIELDS))
 KEY_FIELDS = ("network.n", "network.bias", "sensing.encoding")
 #: Fields that are not part of the experiment's numbers (left out of the fingerprint).
 RUN_FIELDS = ("run.chunk_epochs",)
+#: Fields added after the fingerprint format was fixed, with the value every config
+#: written before them implied: the fingerprint leaves such a field out while it holds
+#: that value (see module doc), so old run directories and checkpoints keep resuming.
+#: Add a new field here with its old behaviour's value; never remove an entry.
+FINGERPRINT_DEFAULTS: dict[str, Any] = {"robot.physics": "rule"}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
@@ -216,8 +232,12 @@ class Cell:
         return self.values[name]
 
     def static(self) -> tuple:
-        """The static fields' values: cells with equal `static()` share one program."""
-        return tuple((k, _freeze(self.values[k])) for k, f in FIELDS.items() if not f.traced and k not in RUN_FIELDS)
+        """The static fields' values: cells with equal `static()` share one program.
+        Under physics "dynamics2d" the wheel speed is one of them (see module doc)."""
+        out = tuple((k, _freeze(self.values[k])) for k, f in FIELDS.items() if not f.traced and k not in RUN_FIELDS)
+        if self.values["robot.physics"] == "dynamics2d":
+            out += (("robot.wheel_speed", self.values["robot.wheel_speed"]),)
+        return out
 
 
 def _freeze(v):
@@ -294,10 +314,15 @@ class Experiment:
         return d
 
     def fingerprint(self) -> str:
-        """Hash of everything that changes the numbers (not the name or the chunking)."""
+        """Hash of everything that changes the numbers (not the name or the chunking).
+        Fields of `FINGERPRINT_DEFAULTS` are left out while they hold their value there."""
         d = self.to_dict()
         d["experiment"].pop("name")
         d.pop("run")
+        for name, legacy in FINGERPRINT_DEFAULTS.items():
+            if self.values[name] == legacy:
+                table, key = name.split(".")
+                d[table].pop(key)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     def replace(self, **values) -> Experiment:

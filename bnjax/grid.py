@@ -1,7 +1,7 @@
 """Whole experiments in vmapped programs: cells, batches, and the one chunk loop.
 
 An `Experiment` (bnjax.config) expands into cells; cells that share their static fields
-(n, k, ticks, mechanism, arena, ...) form one `Program`, compiled once, whose batch is
+(n, k, ticks, mechanism, arena, physics, ...) form one `Program`, compiled once, whose batch is
 every (cell x replica) of the group with the traced fields (bias, noise, threshold,
 saturation, wheel speed, initial best, temperature, encoding) as per-robot arrays.
 
@@ -65,7 +65,8 @@ class Program:
       n, k, self_loops: network shape and generation rule.
       protocol: `bnjax.protocol.Protocol` (ticks, trials, mechanism, acceptance, ...).
       bot: the robot constants; `bot.wheel_speed` is the largest wheel speed of the
-        batch (the bound the exact culling reach assumes).
+        batch (the bound the exact culling reach assumes; under physics "dynamics2d"
+        the program's one wheel speed, which the solver's drive runs at).
     """
 
     n: int
@@ -96,7 +97,7 @@ def program_of(cells: list, mechanism=None) -> Program:
         retest=c["protocol.retest"], initial_coupling=c["mechanism.initial_coupling"],
         coupling_excludes_outputs=c["mechanism.exclude_outputs"], start_pose=c["arena.start_pose"],
         start=(start[0], start[1], math.radians(start[2])) if tuple(start) != (-1.25, 0.0, -90.0)
-        else robot.START_POSE)
+        else robot.START_POSE, physics=c["robot.physics"])
     speed = max(cell["robot.wheel_speed"] for cell in cells)
     bot = FOOTBOT if speed == FOOTBOT.wheel_speed else dataclasses.replace(FOOTBOT, wheel_speed=speed)
     return Program(n=c["network.n"], k=c["network.k"], self_loops=c["network.self_loops"], protocol=protocol, bot=bot)

@@ -13,7 +13,7 @@ from typing import Any
 
 from bnjax.acceptance import Acceptance
 from bnjax.mechanisms import Inputs
-from bnjax.robot import START_POSE
+from bnjax.robot import PHYSICS, START_POSE
 
 START_POSES = ("fixed", "random")
 INITIAL_COUPLINGS = ("random", "identity")
@@ -34,6 +34,9 @@ class Protocol:
       coupling_excludes_outputs: the random initial coupling avoids the output nodes.
       start_pose: "fixed" (`start`) or "random" (uniform free pose per replica).
       start: (x, y, heading) of the fixed start pose (m, m, rad).
+      physics: the robot's body, "rule" (MODEL.md's velocity rule) or "dynamics2d"
+        (ARGoS's contact solver); `adaptation.init_life` makes the matching
+        `robot.State` / `robot.SolverState`, which the tick follows.
     """
 
     trials: int = 120
@@ -45,10 +48,12 @@ class Protocol:
     coupling_excludes_outputs: bool = True
     start_pose: str = "fixed"
     start: tuple = START_POSE
+    physics: str = "rule"
 
     def __post_init__(self):
         for name, value, allowed in (("initial_coupling", self.initial_coupling, INITIAL_COUPLINGS),
-                                     ("start_pose", self.start_pose, START_POSES)):
+                                     ("start_pose", self.start_pose, START_POSES),
+                                     ("physics", self.physics, PHYSICS)):
             if value not in allowed:
                 raise ValueError(f"{name} = {value!r}: allowed values are {list(allowed)}")
         for name in ("trials", "ticks"):

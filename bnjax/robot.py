@@ -6,9 +6,20 @@ The tick follows MODEL.md's boundary (equivalent to ARGoS's control step):
   2. physics moves the robot with that command;
   3. the 24 readings (with noise) at the new pose, binarised for the next tick;
   4. fitness f = (1 - p_max)(1 - |b_l - b_r|)(b_l + b_r)/2 with this tick's wheel bits.
-Steps 2 and 3 see only the boxes near the robot (`Arena.nearby`, exact: the others
-cannot touch it or be seen in this tick).
+Step 3 (and step 2 under the rule) sees only the boxes near the robot (`Arena.nearby`,
+exact: the others cannot touch it or be seen in this tick).
 In a life's first tick there are no previous readings: no update, the command stays 0.
+
+Two physics for step 2 (config field `robot.physics`), chosen by the state's type (a
+static property of the pytree, so one program runs one physics):
+  - "rule" (`State`): MODEL.md's velocity rule, `bnjax.physics.physics_tick`;
+  - "dynamics2d" (`SolverState`, a `State` with a `dynamics2d.World` of M = 1 robot):
+    ARGoS's own contact solver, `bnjax.dynamics2d.tick`, with its own constants
+    (`dynamics2d.DYNAMICS2D`). The command set in step 1 drives the solver's tick (its
+    control body, from the heading at the tick start); the readings, the fitness and a
+    recorded trajectory take the base's new pose from the world.
+`init_state(..., physics=...)` makes either; everything downstream (`tick`, `rollout`,
+`trial`, the adaptation loop, checkpoints, replays) follows the state it is given.
 
 Kernels are single-robot; put `jax.vmap` outside.
 """
@@ -24,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bnjax import dynamics2d
 from bnjax import network as bn
 from bnjax import physics, sensing
 from bnjax.arena import Arena
@@ -32,6 +44,8 @@ from bnjax.network import BooleanNetwork
 
 #: Start pose of the released .argos file: (-1.25, 0) facing -90 degrees.
 START_POSE = (-1.25, 0.0, -math.pi / 2)
+#: The physics a robot's body can run (config field `robot.physics`; see the module doc).
+PHYSICS = ("rule", "dynamics2d")
 
 
 @jax.tree_util.register_dataclass
@@ -138,29 +152,84 @@ class State:
     key: jax.Array
 
 
-def init_state(key: jax.Array, n: int, pose=START_POSE, num_sensors: int = FOOTBOT.num_sensors) -> State:
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SolverState(State):
+    """A `State` whose body runs ARGoS's dynamics2d solver (physics "dynamics2d").
+
+    Attributes (besides `State`'s):
+      world: `dynamics2d.World` of M = 1 robot, the authority on the body (pose,
+        velocities, joint and contact impulses, contact memory), stored without its
+        robot-pair fields (pair_j, pair_age are None: one robot has no pairs, and
+        zero-size arrays are refused by orbax checkpoints and lose their sharding in
+        multi-device programs); `solver_world` gives the complete World. The `State`
+        fields pos, pos_lo, heading, heading_lo mirror its base pose and vel its base
+        velocity (`dynamics2d.velocities`: vx, vy, omega) after every tick, for the
+        readers of a `State`; the solver never reads them.
+
+    A separate type, not an optional field of `State`: rule-based states, and with them
+    the checkpoints and final.npz files of rule runs, keep their exact tree structure.
+    """
+
+    world: dynamics2d.World
+
+
+def solver_world(state: SolverState) -> dynamics2d.World:
+    """The complete `dynamics2d.World` of a `SolverState` (its empty pair fields restored)."""
+    w = state.world
+    m = w.angle.shape[-1]
+    p = m * (m - 1) // 2
+    batch = w.angle.shape[:-1]
+    return dataclasses.replace(w, pair_j=jnp.zeros(batch + (p, 2), jnp.float32),
+                               pair_age=jnp.zeros(batch + (p,), jnp.int32))
+
+
+def _stored_world(world: dynamics2d.World) -> dynamics2d.World:
+    """A one-robot World as a `SolverState` keeps it (no pair fields)."""
+    return dataclasses.replace(world, pair_j=None, pair_age=None)
+
+
+def physics_of(state: State) -> str:
+    """The physics a state runs: "dynamics2d" for a `SolverState`, else "rule"."""
+    return "dynamics2d" if isinstance(state, SolverState) else "rule"
+
+
+def init_state(key: jax.Array, n: int, pose=START_POSE, num_sensors: int = FOOTBOT.num_sensors,
+               physics: str = "rule", arena: Arena | int | None = None) -> State:
     """State at the start of a life: all nodes 0, standing still at `pose` (x, y, heading).
 
     `pose` may be Python floats (split exactly into float32 hi/lo pairs) or arrays.
-    Raises ValueError for n < 1 or a non-finite pose (concrete values).
+    physics: "rule" (a `State`) or "dynamics2d" (a `SolverState`: the robot at rest at
+      `pose` in a fresh `dynamics2d.World`, no contact remembered, no previous substep;
+      Python headings are wrapped to (-pi, pi] as `dynamics2d.init` does).
+    arena: dynamics2d only (required there): the arena the robot will run in, or its
+      number of boxes plus cylinders (one contact slot each).
+    Raises ValueError for n < 1, a non-finite pose (concrete values), an unknown physics,
+    or physics "dynamics2d" without an arena.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n = {n!r}: the number of nodes must be an integer >= 1")
-    if all(isinstance(v, (int, float, np.floating)) for v in pose) and not np.all(np.isfinite(np.asarray(pose, float))):
+    python_pose = all(isinstance(v, (int, float, np.floating)) for v in pose)
+    if python_pose and not np.all(np.isfinite(np.asarray(pose, float))):
         raise ValueError(f"pose = {tuple(pose)}: x, y and heading must be finite")
-    hi, lo = split_float(pose)
-    return State(
-        nodes=jnp.zeros((n,), jnp.uint8),
-        pos=hi[:2],
-        pos_lo=lo[:2],
-        heading=hi[2],
-        heading_lo=lo[2],
-        vel=jnp.zeros((3,), jnp.float32),
-        wheels=jnp.zeros((2,), jnp.uint8),
-        bits=jnp.zeros((num_sensors,), jnp.uint8),
-        primed=jnp.asarray(False),
-        key=_key_data(key),
-    )
+    if physics not in PHYSICS:
+        raise ValueError(f"physics = {physics!r}: allowed values are {list(PHYSICS)}")
+    fixed = dict(nodes=jnp.zeros((n,), jnp.uint8), vel=jnp.zeros((3,), jnp.float32),
+                 wheels=jnp.zeros((2,), jnp.uint8), bits=jnp.zeros((num_sensors,), jnp.uint8),
+                 primed=jnp.asarray(False), key=_key_data(key))
+    if physics == "rule":
+        hi, lo = split_float(pose)
+        return State(pos=hi[:2], pos_lo=lo[:2], heading=hi[2], heading_lo=lo[2], **fixed)
+    if arena is None:
+        raise ValueError("physics = 'dynamics2d' needs the arena (or its number of boxes plus cylinders): "
+                         "the solver's world holds one contact slot per obstacle")
+    if python_pose:
+        poses = np.asarray([pose], np.float64)
+    else:
+        poses = jnp.stack([jnp.asarray(v, jnp.float32) for v in pose])[None]
+    world = _stored_world(dynamics2d.init(poses, arena))
+    return SolverState(pos=world.pos[0], pos_lo=world.pos_lo[0], heading=world.angle[0],
+                       heading_lo=world.angle_lo[0], world=world, **fixed)
 
 
 def split_float(values) -> tuple[jax.Array, jax.Array]:
@@ -231,22 +300,56 @@ def control(params: Params, state: State, widx: jax.Array, inputs_t: jax.Array |
 def tick_reach(bot: FootBot = FOOTBOT) -> float:
     """How far (m) from its centre at a tick's start a robot can touch or sense anything
     during that tick: body radius + ray length + one tick's travel at wheel speed (the
-    carried body velocity never exceeds the wheel speed)."""
+    carried body velocity never exceeds the wheel speed). Physics "rule"."""
     return bot.radius + bot.ray_length + bot.wheel_speed * bot.dt
+
+
+def solver_reach(bot: FootBot = FOOTBOT) -> float:
+    """`tick_reach` under physics "dynamics2d": the base may also be dragged by friction
+    while it turns, so a tick's travel is bounded by `dynamics2d.tick_reach` (wheel speed
+    plus turn rate x radius); plus the ray length (0.196 m for the foot-bot, within the
+    arenas' 0.2 m culling reach)."""
+    return dynamics2d.tick_reach(bot) + bot.ray_length
+
+
+def _solver_tick(params: Params, state: SolverState, wheels: jax.Array, bot: FootBot) -> dynamics2d.World:
+    """Step 2 under physics "dynamics2d": one `dynamics2d.tick` of the robot's world (the
+    whole arena: the solver culls its own boxes, exactly) with the command `wheels`;
+    returns the new world as a `SolverState` keeps it.
+
+    The solver's drive runs an ON wheel at the static `bot.wheel_speed` (its constants
+    are computed in double from it); `params.wheel_speed` enters as the fraction
+    wheel_speed / bot.wheel_speed of the commanded wheel, which is exactly 1 when the two
+    are equal (the default, and every robot of a `bnjax.grid` program: a grid gives each
+    wheel speed its own dynamics2d program) and otherwise within float32 round-off of
+    the solver run at that speed."""
+    on = wheels.astype(jnp.float32)
+    scale = params.wheel_speed / bot.wheel_speed if bot.wheel_speed > 0 else jnp.zeros_like(params.wheel_speed)
+    world = dynamics2d.tick(solver_world(state), (on * scale)[None], params.arena, bot, dynamics2d.DYNAMICS2D)
+    return _stored_world(world)
 
 
 def _move_and_sense(params: Params, state: State, widx, inputs_t, bot: FootBot):
     """Steps 1-3 of a tick, without binarising: (state still holding the old bits, the
     noisy readings float32[S] at the new pose)."""
     nodes, wheels = control(params, state, widx, inputs_t)
-    arena = params.arena.nearby(state.pos, tick_reach(bot))
-    pos, pos_lo, heading, heading_lo, vel = physics.physics_tick(
-        state.pos, state.pos_lo, state.heading, state.heading_lo, state.vel, wheels, arena, bot, params.wheel_speed
-    )
+    world = None
+    if isinstance(state, SolverState):
+        arena = params.arena.nearby(state.pos, solver_reach(bot))
+        world = _solver_tick(params, state, wheels, bot)
+        pos, pos_lo = world.pos[0], world.pos_lo[0]
+        heading, heading_lo = world.angle[0], world.angle_lo[0]
+        vel = dynamics2d.velocities(world)[0]
+    else:
+        arena = params.arena.nearby(state.pos, tick_reach(bot))
+        pos, pos_lo, heading, heading_lo, vel = physics.physics_tick(
+            state.pos, state.pos_lo, state.heading, state.heading_lo, state.vel, wheels, arena, bot, params.wheel_speed
+        )
     key, sub = jax.random.split(jax.random.wrap_key_data(state.key))
     r = sensing.add_noise(sub, sensing.readings(pos, heading, arena, bot), params.noise)
-    new = State(nodes, pos, pos_lo, heading, heading_lo, vel, wheels, state.bits, jnp.asarray(True),
-                jax.random.key_data(key))
+    fields = (nodes, pos, pos_lo, heading, heading_lo, vel, wheels, state.bits, jnp.asarray(True),
+              jax.random.key_data(key))
+    new = State(*fields) if world is None else SolverState(*fields, world)
     return new, r
 
 

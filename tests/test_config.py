@@ -164,6 +164,23 @@ def test_fingerprint_ignores_chunking_and_name_not_fields():
     assert d.fingerprint() not in (a.fingerprint(), c.fingerprint())
 
 
+#: Fingerprints of the committed presets' configs, fixed before `robot.physics` existed:
+#: a new field must not change them (stored run directories and checkpoints must resume).
+PINNED_FINGERPRINTS = {"paper": "ed7b9a6e17f1a3f3", "authors": "8210de1e3ce2b881"}
+
+
+@pytest.mark.parametrize("name", sorted(PINNED_FINGERPRINTS))
+def test_fingerprints_of_committed_configs_are_pinned(name):
+    """Fields added later (`cfg.FINGERPRINT_DEFAULTS`) are left out of the fingerprint at
+    their old value, given or not; any other value changes it."""
+    exp = cfg.load(ROOT / "configs" / f"{name}.toml")
+    assert exp.fingerprint() == PINNED_FINGERPRINTS[name]
+    for field, legacy in cfg.FINGERPRINT_DEFAULTS.items():
+        table, key = field.split(".")
+        assert exp.replace(**{f"{table}__{key}": legacy}).fingerprint() == PINNED_FINGERPRINTS[name]
+    assert exp.replace(robot__physics="dynamics2d").fingerprint() != PINNED_FINGERPRINTS[name]
+
+
 def test_sweeps_expand_in_field_order_and_group_by_static_fields():
     e = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 1},
                        "network": {"n": [100, 200], "bias": [0.21, 0.5]}, "sensing": {"noise": [0.0, 0.02]},

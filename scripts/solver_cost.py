@@ -1,0 +1,78 @@
+"""What each `robot.physics` costs: rollout robot-steps per second, "rule" against
+"dynamics2d", measured side by side in one process on one machine.
+
+The batch is what a grid program runs: `robots` robots of n nodes (bias 0.21, identity
+coupling, noise on) in the paper arena from the fixed start pose, `robot._rollout`
+vmapped and run per device (one host device per core, as `bnjax run` does). Each case
+is compiled, warmed up once, then timed `--repeats` times (the median is reported).
+Prints a Markdown table.
+
+  python scripts/solver_cost.py                       # n = 100, 1000 robots
+  python scripts/solver_cost.py --robots 1000 --sizes 100 1000 --ticks 200
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               f" --xla_force_host_platform_device_count={os.cpu_count()}").strip()
+
+
+def measure(physics: str, n: int, robots: int, ticks: int, repeats: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    import bnjax  # noqa: F401  (sets the CPU flags before JAX starts)
+    from bnjax import network as bn
+    from bnjax import robot
+    from bnjax.arena import paper_arena
+    from bnjax.sharding import per_device, shard
+
+    arena = paper_arena()
+    keys = jax.random.split(jax.random.key(0), robots)
+    nets = jax.vmap(lambda k: bn.random_network(k, n, 0.21))(keys)
+    coupling = jnp.broadcast_to(jnp.arange(24, dtype=jnp.int32), (robots, 24))
+    params = shard(jax.vmap(lambda nt, c: robot.make_params(nt, arena, c))(nets, coupling), robots)
+    states = shard(jax.vmap(lambda k: robot.init_state(k, n, physics=physics, arena=arena))(keys), robots)
+    step = per_device(jax.vmap(lambda p, s: robot._rollout(p, s, ticks)[:2]), donate_argnums=(1,))
+    t0 = time.perf_counter()
+    compiled = step.lower(params, states).compile()
+    compile_s = time.perf_counter() - t0
+    states, f = compiled(params, states)  # warm-up
+    jax.block_until_ready(f)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        states, f = compiled(params, states)
+        jax.block_until_ready(f)
+        times.append(time.perf_counter() - t0)
+    t = statistics.median(times)
+    return {"physics": physics, "n": n, "robots": robots, "ticks": ticks, "compile_s": compile_s,
+            "steps_per_s": robots * ticks / t, "us_per_step": t / (robots * ticks) * 1e6,
+            "device": f"{jax.device_count()} x {jax.devices()[0].device_kind}"}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--robots", type=int, default=1000)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[100], help="network sizes n")
+    ap.add_argument("--ticks", type=int, default=100, help="ticks per timed rollout")
+    ap.add_argument("--repeats", type=int, default=3)
+    a = ap.parse_args(argv)
+    rows = [measure(p, n, a.robots, a.ticks, a.repeats) for n in a.sizes for p in ("rule", "dynamics2d")]
+    print(f"robots = {a.robots}, {a.ticks} ticks a timed rollout, median of {a.repeats}; {rows[0]['device']}\n")
+    print("| physics | n | robot-steps/s | us per robot-step | cost vs rule | compile (s) |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        base = next(x for x in rows if x["n"] == r["n"] and x["physics"] == "rule")
+        print(f"| {r['physics']} | {r['n']} | {r['steps_per_s']:.3g} | {r['us_per_step']:.2f} | "
+              f"{base['steps_per_s'] / r['steps_per_s']:.1f}x | {r['compile_s']:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
