@@ -1179,6 +1179,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
                      **adapt)
         info = {"run": str(run_dir), "row": row, "n": int(hist["n"][row]), "bias": float(hist["bias"][row]),
                 "encoding": str(hist["encoding"][row]), "replica": int(hist["replica"][row]), "trial": trial,
+                "physics": program.protocol.physics,
                 "trial_index": epoch, "mode": mode, "pose": pose, "noise": level, "ticks": ticks,
                 "fitness_in_bnjax": float(hist["fitness"][row, epoch]),
                 "nodes": np.asarray(start.nodes).tolist(), "coupling": np.asarray(params.coupling).tolist()}
@@ -1245,7 +1246,9 @@ def comparison_rollout(export_dir, steps: int):
         exp, hist, _ = rundir.load(info["run"])
         params, _, _, _ = rundir.replay_start(info["run"], exp, hist, info["row"], info["trial"])
     params = dataclasses.replace(params, noise=jnp.float32(info["noise"]))
-    st = robot.init_state(jax.random.key(0), info["n"], tuple(info["pose"]))
+    # the run's own contact model (exports written before the field existed: the rule)
+    st = robot.init_state(jax.random.key(0), info["n"], tuple(info["pose"]), physics=info.get("physics", "rule"),
+                          arena=params.arena)
     st = dataclasses.replace(st, nodes=jnp.asarray(info["nodes"], jnp.uint8))
     _, _, rec = robot.rollout(params, st, steps, record=True)
     return rec, info
