@@ -83,6 +83,33 @@ def spearman(x, y):
     return float(r.statistic), float(r.pvalue), int(ok.sum())
 
 
+def correlation_table(t, ns, biases, keep, always_count: bool) -> None:
+    """Spearman's rho of every measure against best performance, within each (n, bias)
+    cell and pooled per n, over the rows in `keep`; the count used in brackets (always,
+    or only when some rows were left out)."""
+    perf = t["best_performance"]
+    head = ["measure"] + [f"n={n} b={b}" for n in ns for b in biases] + [f"n={n} pooled" for n in ns]
+    print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    tests = len(MEASURES) * len(ns) * len(biases)
+    for key, name in MEASURES:
+        if key not in t:
+            continue
+        row = [name]
+        for n in ns:
+            for b in biases:
+                m = (t["n"] == n) & np.isclose(t["bias"], b) & keep
+                r, p, k = spearman(t[key][m], perf[m])
+                star = "*" if not math.isnan(p) and p < 0.05 / tests else ""
+                count = f" ({k})" if always_count or k < m.sum() else ""
+                row.append("-" if math.isnan(r) else f"{r:+.2f}{star}{count}")
+        for n in ns:
+            m = (t["n"] == n) & keep
+            r, p, k = spearman(t[key][m], perf[m])
+            count = f", {k})" if always_count or k < m.sum() else ")"
+            row.append("-" if math.isnan(r) else f"{r:+.2f} (p {pfmt(p)}{count}")
+        print("| " + " | ".join(row) + " |")
+
+
 def main(argv=None) -> int:
     d = Path((argv or sys.argv[1:])[0])
     t = load(d)
@@ -122,45 +149,13 @@ def main(argv=None) -> int:
           "replicas, count used in brackets when fewer) and pooled over the five biases of one n.\n")
     ns = sorted({int(n) for n in t["n"]})
     biases = sorted({float(b) for b in t["bias"]})
-    head = ["measure"] + [f"n={n} b={b}" for n in ns for b in biases] + [f"n={n} pooled" for n in ns]
-    print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
-    for key, name in MEASURES:
-        if key not in t:
-            continue
-        row = [name]
-        for n in ns:
-            for b in biases:
-                m = (t["n"] == n) & np.isclose(t["bias"], b)
-                r, p, k = spearman(t[key][m], perf[m])
-                star = "*" if not math.isnan(p) and p < 0.05 / (len(MEASURES) * len(ns) * len(biases)) else ""
-                row.append("-" if math.isnan(r) else f"{r:+.2f}{star}" + (f" ({k})" if k < m.sum() else ""))
-        for n in ns:
-            m = t["n"] == n
-            r, p, k = spearman(t[key][m], perf[m])
-            row.append("-" if math.isnan(r) else f"{r:+.2f} (p {pfmt(p)}" + (f", {k})" if k < m.sum() else ")"))
-        print("| " + " | ".join(row) + " |")
+    correlation_table(t, ns, biases, np.ones(len(perf), bool), always_count=False)
     print("\n`*`: p below 0.05 after Bonferroni over every within-cell test of the table.\n")
-    moving = t["wheel_entropy_rate"] > 0
     print("### 2b. The same, robots whose best trial's wheel stream is not constant\n")
     print("A robot whose wheels never change (stands still, or spins on the spot) scores its trial "
           "at 0 or near it and has every information measure of the wheels exactly 0, which alone makes "
           "those measures correlate with performance. Here only the others (count in brackets).\n")
-    print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
-    for key, name in MEASURES:
-        if key not in t:
-            continue
-        row = [name]
-        for n in ns:
-            for b in biases:
-                m = (t["n"] == n) & np.isclose(t["bias"], b) & moving
-                r, p, k = spearman(t[key][m], perf[m])
-                star = "*" if not math.isnan(p) and p < 0.05 / (len(MEASURES) * len(ns) * len(biases)) else ""
-                row.append("-" if math.isnan(r) else f"{r:+.2f}{star} ({k})")
-        for n in ns:
-            m = (t["n"] == n) & moving
-            r, p, k = spearman(t[key][m], perf[m])
-            row.append("-" if math.isnan(r) else f"{r:+.2f} (p {pfmt(p)}, {k})")
-        print("| " + " | ".join(row) + " |")
+    correlation_table(t, ns, biases, t["wheel_entropy_rate"] > 0, always_count=True)
     print()
 
     print("## 3. Do the best robots maximise an information measure?\n")
