@@ -198,12 +198,14 @@ def test_signals_stop_cleanly_and_resume_finishes(tmp_path, sig, code, word):
     143 / 130, the lock released, the directory resumable to the end."""
     c = _config(tmp_path, trials=40)
     run = tmp_path / "sig"
-    # SIGINT at its default in the child: a shell without job control starts background
-    # jobs (`pytest ... &`) with SIGINT ignored, the child inherits that, and Python then
-    # (rightly) leaves Ctrl-C ignored, so the run would finish with exit 0
-    proc = subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(c), "--out", str(run), "--no-progress"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # Ctrl-C armed in the child: a shell without job control starts background jobs
+    # (`pytest ... &`) with SIGINT ignored, the child inherits that, and the CLI then
+    # (rightly) leaves Ctrl-C ignored, so the run would finish with exit 0. The child
+    # re-arms it itself (a preexec_fn would fork this multithreaded JAX process).
+    arm = ("import signal, sys, runpy; signal.signal(signal.SIGINT, signal.default_int_handler); "
+           "sys.argv = ['bnjax'] + sys.argv[1:]; runpy.run_module('bnjax.cli', run_name='__main__')")
+    proc = subprocess.Popen([sys.executable, "-c", arm, "run", str(c), "--out", str(run), "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 240
     while time.time() < deadline and not (run / "checkpoints" / "2").exists():
         time.sleep(0.05)
