@@ -14,7 +14,7 @@ python3 -c "import jax, jaxlib; print(jax.__version__, jaxlib.__version__, jax.d
 export PYTHONUNBUFFERED=1
 # tests that exercise the kernels (the CLI/multi-device tests are CPU-specific)
 # (evosax, lupa, cana, dit and pyinform are not on the device image: their tests skip)
-timeout 200 python3 -m pytest -q tests/test_robot.py tests/test_fast_paths.py tests/test_grid.py tests/test_adaptation.py \
+timeout 200 python3 -m pytest -q -o addopts='' tests/test_robot.py tests/test_fast_paths.py tests/test_grid.py tests/test_adaptation.py \
   tests/test_analysis.py tests/test_dynamics2d.py tests/test_model_constants.py 2>&1 | tee "$OUT/tests.log" | tail -3
 # the same small grid on CPU and GPU: sensor bits, decisions and best fitness compared
 timeout 100 python3 - <<'PY' 2>&1 | tee "$OUT/cpu_vs_gpu.txt"
