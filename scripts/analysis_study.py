@@ -1,6 +1,7 @@
 """Tables for results/analysis/ANALYSIS.md from a `bnjax analyse` output directory.
 
   python scripts/analysis_study.py runs/authors_analysis > results/analysis/tables.md
+  python scripts/analysis_study.py runs/paper_analysis --encoding dual    # one encoding's rows
 
 Reads analysis.csv (one row per replica) and prints markdown:
   1. is the regime preserved in closed loop: per cell, medians of the open-loop and the
@@ -111,10 +112,22 @@ def correlation_table(t, ns, biases, keep, always_count: bool) -> None:
 
 
 def main(argv=None) -> int:
-    d = Path((argv or sys.argv[1:])[0])
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dir", type=Path)
+    ap.add_argument("--encoding", default=None, help="only the rows of this encoding (default: all)")
+    a = ap.parse_args(argv)
+    d = a.dir
     t = load(d)
+    if a.encoding is not None:
+        keep = t["encoding"] == a.encoding
+        if not keep.any():
+            raise SystemExit(f"--encoding {a.encoding!r}: no such rows (encodings: {sorted(set(t['encoding']))})")
+        t = {k: v[keep] for k, v in t.items()}
     perf = t["best_performance"]
-    print(f"# Tables from `{d}/analysis.csv` ({len(perf)} replicas)\n")
+    which = f", {a.encoding} encoding" if a.encoding else ""
+    print(f"# Tables from `{d}/analysis.csv` ({len(perf)} replicas{which})\n")
     print("## 1. Is the regime preserved in closed loop?\n")
     print("Medians per cell; p: Wilcoxon signed-rank, open against closed, paired by replica.\n")
     print("| n | bias | 2kb(1-b) | sensitivity open | closed | p | Derrida slope open | closed | p |")
