@@ -15,6 +15,9 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from bnjax import distributed
+from bnjax.distributed import local_value
+
 
 class CheckpointError(RuntimeError):
     """A checkpoint belongs to another config."""
@@ -26,7 +29,9 @@ class Checkpoints:
     def __init__(self, directory: str | Path, keep: int = 2):
         self.directory = Path(directory).absolute()
         options = ocp.CheckpointManagerOptions(max_to_keep=keep, enable_async_checkpointing=False, create=True)
-        self._mngr = ocp.CheckpointManager(self.directory, options=options)
+        # one item, StandardSave: its handler named here so item_metadata can read stored shapes
+        self._mngr = ocp.CheckpointManager(self.directory, options=options,
+                                           item_handlers=ocp.StandardCheckpointHandler())
 
     def latest(self) -> int | None:
         return self._mngr.latest_step()
@@ -35,13 +40,39 @@ class Checkpoints:
         return sorted(self._mngr.all_steps())
 
     def save(self, step: int, tree) -> None:
-        tree = jax.tree.map(np.asarray, tree)
+        """Write `step` (under `bnjax.distributed`: every process calls this with the same
+        tree structure, its rows in global arrays; orbax commits when all are written)."""
+        tree = jax.tree.map(lambda x: x if isinstance(x, jax.Array) and not x.is_fully_addressable
+                            else np.asarray(x), tree)
         self._mngr.save(step, args=ocp.args.StandardSave(tree), force=True)
         self._mngr.wait_until_finished()
 
+    def stored_shapes(self, step: int):
+        """{leaf path: shape} as stored in `step` (None when the metadata cannot be read)."""
+        try:
+            md = self._mngr.item_metadata(step)
+        except Exception:  # noqa: BLE001 - unreadable metadata: the restore itself reports it
+            return None
+        tree = getattr(md, "tree", md)
+        if tree is None:
+            return None
+        flat = jax.tree_util.tree_flatten_with_path(tree, is_leaf=lambda x: hasattr(x, "shape"))[0]
+        return {jax.tree_util.keystr(p): tuple(x.shape) for p, x in flat if hasattr(x, "shape")}
+
     def restore(self, step: int, like):
-        """Restore `step` into the structure, shapes and dtypes of `like`."""
-        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), like)
+        """Restore `step` whole into the structure and dtypes of `like`, with the shapes it
+        was stored with (a batch written by several processes holds share padding after its
+        rows; the caller takes the rows it needs). Under `bnjax.distributed` every process
+        gets every row (`distributed.replicated`)."""
+        shapes = self.stored_shapes(step) or {}
+        sharding = distributed.replicated()
+
+        def target(path, x):
+            shape = shapes.get(jax.tree_util.keystr(path), np.shape(x))
+            dtype = x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype
+            return jax.ShapeDtypeStruct(shape, dtype, sharding=sharding)
+
+        abstract = jax.tree_util.tree_map_with_path(target, like)
         return self._mngr.restore(step, args=ocp.args.StandardRestore(abstract))
 
     def restore_latest(self, like: dict, fingerprint: str):
@@ -56,7 +87,7 @@ class Checkpoints:
             except Exception as e:  # noqa: BLE001 - any unreadable checkpoint falls back
                 skipped.append((step, f"{type(e).__name__}: {str(e).splitlines()[0][:160] if str(e) else ''}"))
                 continue
-            got = bytes(np.asarray(tree.pop("fingerprint"), np.uint8)).decode(errors="replace")
+            got = bytes(local_value(tree.pop("fingerprint")).astype(np.uint8)).decode(errors="replace")
             if got != fingerprint:
                 raise CheckpointError(f"checkpoint {step} in {self.directory} was written by another config "
                                       f"(fingerprint {got} != {fingerprint}); refusing to resume from it")

@@ -47,8 +47,8 @@ def _use_all_cores() -> None:
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
         raw = os.environ.get("BNJAX_CPU_DEVICES")
-        if raw is None:
-            count = os.cpu_count() or 1
+        if raw is None:  # the cores this process may use (a SLURM task's, a taskset's), else all
+            count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         else:
             try:
                 count = int(raw)
@@ -97,6 +97,21 @@ def main(argv=None) -> int:
     p_res.add_argument("--restart", action="store_true",
                        help="start again from epoch 0 when the checkpoints are gone")
     p_res.add_argument("--no-progress", action="store_true")
+    for p in (p_run, p_res):
+        g = p.add_argument_group("several processes (jax.distributed; see README, 'Several processes')")
+        g.add_argument("--processes", type=int, default=None,
+                       help="process count of the run (default BNJAX_PROCESSES, else 1); every process runs its "
+                            "share of the replicas, the results are the same as one process's")
+        g.add_argument("--process-id", type=int, default=None, help="this process's index in [0, processes) "
+                       "(default BNJAX_PROCESS_ID)")
+        g.add_argument("--coordinator", default=None,
+                       help="host:port that process 0 serves and every process reaches (default BNJAX_COORDINATOR)")
+        g.add_argument("--distributed", action="store_true",
+                       help="take processes, index and coordinator from the cluster (JAX's detection: SLURM, "
+                            "Open MPI, ...)")
+        g.add_argument("--timeout", type=int, default=None,
+                       help="seconds to wait for the coordinator and the other processes before giving up "
+                            "(default 60)")
     p_exp = sub.add_parser("export", help="export replicas of a finished run to ARGoS (.argos + Lua)")
     p_exp.add_argument("dir")
     p_exp.add_argument("--replica", required=True,
@@ -142,8 +157,18 @@ def main(argv=None) -> int:
         return 2
 
     from bnjax import config as cfg
+    from bnjax import distributed
     from bnjax.checkpoint import CheckpointError
     from bnjax.rundir import RunDirError
+
+    if args.command in ("run", "resume"):
+        try:  # before any JAX computation
+            distributed.initialize(args.processes, args.process_id, args.coordinator,
+                                   args.timeout if args.timeout is not None else distributed.DEFAULT_TIMEOUT_S,
+                                   cluster=args.distributed)
+        except distributed.DistributedError as e:
+            print(f"bnjax {args.command}: error: {e}", file=sys.stderr)
+            return 2
 
     signal.signal(signal.SIGTERM, _on_sigterm)
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
@@ -214,7 +239,8 @@ def main(argv=None) -> int:
         else:
             print(f"bnjax {args.command}: {what}", file=sys.stderr)
         return code
-    except (cfg.ConfigError, RunDirError, CheckpointError, FileExistsError, FileNotFoundError, ValueError) as e:
+    except (cfg.ConfigError, RunDirError, CheckpointError, distributed.DistributedError, FileExistsError,
+            FileNotFoundError, ValueError) as e:
         print(f"bnjax {args.command}: error: {e}", file=sys.stderr)
         return 2
     finally:

@@ -25,11 +25,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bnjax import adaptation, robot
+from bnjax import adaptation, distributed, robot
 from bnjax import config as cfg
 from bnjax.acceptance import Acceptance
 from bnjax.arena import Arena, make_arena
 from bnjax.constants import FOOTBOT, FootBot
+from bnjax.distributed import Share
 from bnjax.mechanisms import from_fields
 from bnjax.network import random_network
 from bnjax.protocol import Protocol
@@ -141,9 +142,13 @@ def build_batch(keys, rows: dict, program: Program, arena: Arena):
     return jax.vmap(one)(keys, rows)
 
 
-def make_batch(exp: cfg.Experiment, cells: list, cell_ids: list[int], program: Program, arena: Arena):
-    """(rows, params, life) of one program's batch."""
+def make_batch(exp: cfg.Experiment, cells: list, cell_ids: list[int], program: Program, arena: Arena,
+               take: np.ndarray | None = None):
+    """(rows, params, life) of one program's batch; `take`: only these rows of it, in
+    this order (a process's share; a row's robot is the same whatever else is taken)."""
     rows = rows_of(cells, exp.replica_indices(), cell_ids)
+    if take is not None:
+        rows = {k: v[take] for k, v in rows.items()}
     keys = replica_keys(exp.seed, program.n, rows["bias"], rows["encoding"], rows["replica"])
     traced = {k: jnp.asarray(rows[k], jnp.float32) for k in TRACED}
     traced["dual"] = jnp.asarray(rows["encoding"] == 1)
@@ -151,9 +156,21 @@ def make_batch(exp: cfg.Experiment, cells: list, cell_ids: list[int], program: P
     return rows, params, life
 
 
+def share_rows(share: Share) -> np.ndarray:
+    """Batch rows a process holds: its real rows, then padding up to `share.per` rows
+    (copies of its first real row, or of row 0 when it has none)."""
+    real = np.arange(share.start, share.stop)
+    pad = np.full(share.per - share.size, share.start if share.size else 0)
+    return np.concatenate([real, pad]).astype(np.int64)
+
+
 @dataclasses.dataclass
 class Batch:
-    """One program's robots and their history so far (host NumPy, [B, trials])."""
+    """One program's robots and their history so far (host NumPy, [held, trials]).
+
+    With one process it holds the whole batch (`size` = `held` = `share.total`); under
+    `bnjax.distributed` a process holds `share.per` rows of which the first `size` are
+    its real rows [share.start, share.stop) of the batch (`rows` lists those alone)."""
 
     program: Program
     arena: Arena
@@ -163,10 +180,21 @@ class Batch:
     life: object
     history: dict
     size: int
+    share: Share | None = None
 
     @property
     def trials(self) -> int:
         return self.program.protocol.trials
+
+    @property
+    def held(self) -> int:
+        """Rows this process computes (real rows and share padding)."""
+        return self.share.per if self.share is not None else self.size
+
+    @property
+    def total(self) -> int:
+        """Rows of the whole batch, over all processes."""
+        return self.share.total if self.share is not None else self.size
 
 
 class GridRun:
@@ -187,15 +215,20 @@ class GridRun:
         self.cells = exp.cells()
         self.batches: list[Batch] = []
         index = {id(c): i for i, c in enumerate(self.cells)}
+        n_rep = len(exp.replica_indices())
         for group in self._groups():
             program = program_of(group, mechanism)
             arena = arena_of(group[0])
-            rows, params, life = make_batch(exp, group, [index[id(c)] for c in group], program, arena)
+            part = distributed.share(len(group) * n_rep)
+            take = share_rows(part) if part.count > 1 else None
+            rows, params, life = make_batch(exp, group, [index[id(c)] for c in group], program, arena, take)
             b = len(rows["replica"])
+            rows = {k: v[:part.size] for k, v in rows.items()}
             e = program.protocol.trials
             hist = {"fitness": np.full((b, e), np.nan, np.float32), "accepted": np.zeros((b, e), bool),
                     "q": np.full((b, e), -1, np.int32), "best_fitness": np.full((b, e), np.nan, np.float32)}
-            self.batches.append(Batch(program, arena, group, rows, shard(params, b), shard(life, b), hist, b))
+            self.batches.append(Batch(program, arena, group, rows, shard(params, b), shard(life, b), hist, part.size,
+                                      part))
         self.epoch = 0
         self._fns = {}
 
@@ -210,7 +243,7 @@ class GridRun:
         return max(b.trials for b in self.batches)
 
     def steps_per_epoch(self, epoch: int) -> int:
-        return sum(b.size * b.program.protocol.ticks for b in self.batches if epoch < b.trials)
+        return sum(b.total * b.program.protocol.ticks for b in self.batches if epoch < b.trials)
 
     def chunk_fn(self, program: Program, epochs: int):
         """The jitted chunk of `epochs` epochs of a program, each device on its own rows."""
@@ -226,7 +259,8 @@ class GridRun:
     def chunks(self, chunk_epochs: int | None = None, stop_after: int | None = None):
         """Advance every program by up to `chunk_epochs` epochs at a time (a program stops
         at its own trial count); yields (epochs done, robot-steps of the chunk, seconds)
-        after each chunk. `stop_after`: stop once that many epochs are done."""
+        after each chunk (robot-steps of every process: the whole grid's). `stop_after`:
+        stop once that many epochs are done."""
         chunk = chunk_epochs or self.exp.chunk_epochs
         end = self.trials if stop_after is None else min(stop_after, self.trials)
         while self.epoch < end:
@@ -240,26 +274,55 @@ class GridRun:
                 life, h = self.chunk_fn(b.program, eb)(b.params, b.life)
                 b.life = life
                 for k in HISTORY_FIELDS:
-                    b.history[k][:, self.epoch:self.epoch + eb] = np.asarray(getattr(h, k))[:b.size]
-                steps += eb * b.size * b.program.protocol.ticks
+                    b.history[k][:, self.epoch:self.epoch + eb] = np.asarray(getattr(h, k))[:b.held]
+                steps += eb * b.total * b.program.protocol.ticks
             self.epoch += e
             yield self.epoch, steps, time.perf_counter() - t0
 
     # ------------------------------------------------------------------ state
     def state_tree(self) -> dict:
-        """Everything a resumed run needs, unpadded (any device count can resume it)."""
+        """Everything a resumed run needs, without device padding (any device count can
+        resume it): per program, this process's `held` rows of the lives and the history.
+        One process: exactly the batch. Several: `bnjax.distributed.to_global` lays the
+        processes' rows end to end (share padding last, at rows >= the batch size)."""
         def unpadded(b):
-            return jax.tree.map(lambda x, n=b.size: x[:n], b.life)
+            return jax.tree.map(lambda x, n=b.held: x[:n], b.life)
 
         return {"epoch": np.int64(self.epoch),
                 "programs": {f"p{i}": {"life": unpadded(b), "history": b.history} for i, b in enumerate(self.batches)}}
 
     def load_state_tree(self, tree: dict) -> None:
+        """Take up a state tree (as `state_tree` wrote it, or a whole checkpoint written by
+        any number of processes, whose first rows of each program are the batch): this
+        process's share of every program."""
         self.epoch = int(tree["epoch"])
         for i, b in enumerate(self.batches):
             t = tree["programs"][f"p{i}"]
-            b.life = shard(jax.tree.map(jnp.asarray, t["life"]), b.size)
-            b.history = {k: np.asarray(v) for k, v in t["history"].items()}
+            take = share_rows(b.share) if b.share is not None and b.share.count > 1 else np.arange(b.total)
+
+            def mine(x, take=take):
+                x = distributed.local_value(x)
+                return x if (len(take) == x.shape[0] and (take == np.arange(len(take))).all()) else x[take]
+
+            b.life = shard(jax.tree.map(lambda x: jnp.asarray(mine(x)), t["life"]), b.held)
+            b.history = {k: mine(v) for k, v in t["history"].items()}
+
+    def gather_state_tree(self, tree: dict) -> None:
+        """Become the whole grid on the host from a whole checkpoint (every program's
+        rows, lives as NumPy): what process 0 does at the end of a multi-process run to
+        write the results. Chunks cannot run afterwards."""
+        self.epoch = int(tree["epoch"])
+        n_rep = len(self.exp.replica_indices())
+        index = {id(c): i for i, c in enumerate(self.cells)}
+        for i, b in enumerate(self.batches):
+            t = tree["programs"][f"p{i}"]
+            total = b.total
+            b.rows = rows_of(b.cells, self.exp.replica_indices(), [index[id(c)] for c in b.cells])
+            assert len(b.rows["replica"]) == total == len(b.cells) * n_rep
+            b.life = jax.tree.map(lambda x, n=total: distributed.local_value(x)[:n], t["life"])
+            b.params = None
+            b.history = {k: distributed.local_value(v)[:total] for k, v in t["history"].items()}
+            b.size, b.share = total, None
 
     def table(self) -> dict[str, np.ndarray]:
         """Per-replica columns over all programs, in batch order: n, bias, encoding,
@@ -282,7 +345,7 @@ class GridRun:
             for a in axes:
                 cols[a].append(np.asarray([c[a] for c in cells]))
             for k in HISTORY_FIELDS:
-                h = b.history[k]
+                h = b.history[k][:b.size]
                 pad = np.full((b.size, e_max - h.shape[1]), fill[k], h.dtype)
                 hist[k].append(np.concatenate([h, pad], axis=1))
         out = {k: np.concatenate(v) for k, v in cols.items()}

@@ -204,7 +204,8 @@ def write_new(out: Path, exp: cfg.Experiment) -> dict:
     write_atomic(out / "config.toml", cfg.dumps(exp))
     meta = {"name": exp.name, "preset": exp.preset, "fingerprint": exp.fingerprint(), "versions": versions(),
             "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
-            "device_count": jax.device_count(), "machine": platform.platform(), "cpu_count": os.cpu_count(),
+            "device_count": jax.device_count(), "process_count": jax.process_count(),
+            "machine": platform.platform(), "cpu_count": os.cpu_count(),
             "start_time": now(), "end_time": None, "robot_steps_total": exp.robot_steps,
             "robot_steps_done": 0, "elapsed_s": 0.0, "epochs_done": 0, "status": "running"}
     write_meta(out, meta)

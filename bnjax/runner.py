@@ -13,11 +13,12 @@ import os
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 from tqdm import tqdm
 
 from bnjax import config as cfg
-from bnjax import rundir
+from bnjax import distributed, rundir
 from bnjax.checkpoint import Checkpoints, CheckpointError
 from bnjax.grid import GridRun
 from bnjax.rundir import RunDirError
@@ -56,8 +57,25 @@ def check_plan(exp: cfg.Experiment) -> None:
                               f"{have / 2**30:.1f} GiB; run fewer replicas or trials, or split the grid")
 
 
+def _primary() -> bool:
+    """Whether this process writes the run directory (process 0; the only one without
+    `bnjax.distributed`)."""
+    return jax.process_index() == 0
+
+
+def _agree_on(exp: cfg.Experiment, out) -> None:
+    """Under `bnjax.distributed`: every process must run the same config on the same
+    directory (a DistributedError on every process otherwise, before any compute)."""
+    distributed.agree("config fingerprint", exp.fingerprint())
+    distributed.agree("run directory", str(Path(out).absolute()))
+
+
 class Run:
-    """One experiment in a run directory. Use `Run.create` or `Run.open`."""
+    """One experiment in a run directory. Use `Run.create` or `Run.open`.
+
+    Several processes (`bnjax.distributed`): every process creates or opens the same run
+    and calls `execute`; each computes its share of the replicas, all write each
+    checkpoint together, and process 0 alone writes metadata and results."""
 
     def __init__(self, exp: cfg.Experiment, out: str | Path, lock: rundir.Lock | None = None):
         self.exp = exp
@@ -72,18 +90,30 @@ class Run:
 
     @classmethod
     def create(cls, exp: cfg.Experiment, out: str | Path) -> Run:
-        """A new run directory: refuses a non-empty directory, locks it, writes config and metadata."""
+        """A new run directory: refuses a non-empty directory, locks it, writes config and metadata.
+
+        Under `bnjax.distributed` every process calls this with its own config: they
+        must agree on the fingerprint and the directory; process 0 creates, locks and
+        writes the directory, the others wait for it (and share its error if it fails)."""
         check_plan(exp)
-        out = rundir.prepare_new(out)
-        lock = rundir.Lock(out, "run").acquire()
+        _agree_on(exp, out)
+        if not _primary():
+            distributed.report_status("create", None)
+            return cls(exp, Path(out), None)
+        lock = None
         try:
+            out = rundir.prepare_new(out)
+            lock = rundir.Lock(out, "run").acquire()
             if any(p.name != rundir.LOCK for p in out.iterdir()):
                 raise RunDirError(f"{out} was written by another process meanwhile; a run needs a new directory")
             rundir.write_new(out, exp)  # first: a run killed while compiling is resumable
             run = cls(exp, out, lock)
-        except BaseException:
-            lock.release()
+        except BaseException as e:
+            if lock is not None:
+                lock.release()
+            distributed.report_status("create", f"{type(e).__name__}: {e}")
             raise
+        distributed.report_status("create", None)
         return run
 
     @classmethod
@@ -95,9 +125,11 @@ class Run:
         cannot be read falls back to the previous kept one, with a note.
         """
         out = Path(out)
+        lock = lock and _primary()  # under bnjax.distributed process 0 holds the lock for all
         held = rundir.Lock(out, "resume" if lock else "read").acquire() if lock else None
         try:
             exp, meta = rundir.read_experiment(out)
+            _agree_on(exp, out)
             run = cls(exp, out, held)
             ck_dir = out / "checkpoints"
             if not ck_dir.exists() or not any(p.name.isdigit() for p in ck_dir.iterdir()):
@@ -143,18 +175,20 @@ class Run:
         """
         g = self.grid
         e_total = g.trials
+        primary = _primary()
         ck = Checkpoints(self.out / "checkpoints")
         meta = self.metadata()
-        bar = tqdm(total=e_total, initial=g.epoch, unit="epoch", disable=not progress, dynamic_ncols=True,
-                   desc=self.exp.name)
+        bar = tqdm(total=e_total, initial=g.epoch, unit="epoch", disable=not (progress and primary),
+                   dynamic_ncols=True, desc=self.exp.name)
         t_start = time.perf_counter()
+        if jax.process_count() > 1 or "process_count" in meta:  # the last session's processes and devices
+            meta.update(process_count=jax.process_count(), device_count=jax.device_count())
         elapsed0 = meta.get("elapsed_s", 0.0)
         done_steps = meta.get("robot_steps_done", 0) if g.epoch else 0
         first = True
         try:
             for epoch, steps, dt in g.chunks(stop_after=stop_after):
-                tree = g.state_tree()
-                tree["fingerprint"] = np.frombuffer(self.exp.fingerprint().encode(), np.uint8).copy()
+                tree = self._checkpoint_tree()
                 try:
                     ck.save(epoch, tree)
                 except OSError as e:
@@ -162,23 +196,43 @@ class Run:
                 done_steps += steps
                 meta.update(robot_steps_done=int(done_steps), elapsed_s=elapsed0 + time.perf_counter() - t_start,
                             epochs_done=epoch)
-                rundir.write_meta(self.out, meta)
+                if primary:
+                    rundir.write_meta(self.out, meta)
                 bar.set_postfix_str(f"{steps / max(dt, 1e-9):.3g} robot-steps/s")
                 bar.update(epoch - bar.n)
-                if first and on_eta is not None:
+                if first and on_eta is not None and primary:
                     left = self.exp.robot_steps - done_steps
                     on_eta(self.exp.robot_steps, left / max(steps / max(dt, 1e-9), 1.0))
                 first = False
                 stop = pending_stop() if pending_stop is not None else None
                 if stop is not None:
                     raise stop
+            if jax.process_count() > 1:  # process 0 writes the results from the whole last checkpoint
+                step = ck.latest()
+                if step is not None:
+                    like = self._checkpoint_tree()
+                    whole = ck.restore(step, like)
+                    if primary:
+                        whole.pop("fingerprint")
+                        g.gather_state_tree(whole)
         finally:
             bar.close()
             ck.close()
-        rundir.write_results(self.out, g)
-        if g.epoch >= e_total:
-            meta.update(status="finished", end_time=rundir.now())
-            rundir.write_meta(self.out, meta)
+        if primary:
+            rundir.write_results(self.out, g)
+            if g.epoch >= e_total:
+                meta.update(status="finished", end_time=rundir.now())
+                rundir.write_meta(self.out, meta)
+
+    def _checkpoint_tree(self) -> dict:
+        """The state tree with the config's fingerprint; with several processes, each
+        program's rows as global arrays (`bnjax.distributed.to_global`)."""
+        tree = self.grid.state_tree()
+        if jax.process_count() > 1:
+            tree["programs"] = {f"p{i}": distributed.to_global(tree["programs"][f"p{i}"], b.held)
+                                for i, b in enumerate(self.grid.batches)}
+        tree["fingerprint"] = np.frombuffer(self.exp.fingerprint().encode(), np.uint8).copy()
+        return tree
 
     def close(self) -> None:
         if self.lock:

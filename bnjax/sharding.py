@@ -19,14 +19,16 @@ AXIS = "replica"
 
 
 def mesh() -> Mesh:
-    """A 1-D mesh over every device, axis name `AXIS`."""
-    return Mesh(np.array(jax.devices()), (AXIS,))
+    """A 1-D mesh over this process's devices, axis name `AXIS` (under `jax.distributed`
+    each process runs its own share of the replicas on its local devices alone; see
+    `bnjax.distributed`)."""
+    return Mesh(np.array(jax.local_devices()), (AXIS,))
 
 
 def shard(tree, batch: int):
     """Pad the leading (batch) axis of every leaf to a multiple of the device count, by
     repeating row 0, and shard it over `mesh()`. One device: the tree unchanged."""
-    ndev = jax.device_count()
+    ndev = jax.local_device_count()
     if ndev == 1:
         return tree
     pad = (-batch) % ndev
@@ -39,7 +41,7 @@ def per_device(fn, **jit_kwargs):
     argument and result has the batch as its leading axis). With several devices each
     runs fn on its own rows of a `shard`-ed batch (`jax.shard_map`), which gives the
     same numbers as one device running the whole batch."""
-    if jax.device_count() == 1:
+    if jax.local_device_count() == 1:
         return jax.jit(fn, **jit_kwargs)
     spec = PartitionSpec(AXIS)
     return jax.jit(jax.shard_map(fn, mesh=mesh(), in_specs=spec, out_specs=spec, check_vma=False), **jit_kwargs)

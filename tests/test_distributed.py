@@ -1,0 +1,198 @@
+"""Several processes (bnjax.distributed): shares, the start-up handshake, and a 2-process
+run through the CLI giving the one-process numbers bit for bit. The larger checks (3
+processes, SIGKILL of one process, a resume with another process count) are in
+scripts/distributed_check.py."""
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from bnjax import distributed
+from bnjax.distributed import DistributedError, Share, check_args, rendezvous
+from bnjax.grid import share_rows
+
+CONFIG = """
+[experiment]
+name = "mp-test"
+preset = "paper"
+seed = {seed}
+replicas = 3
+
+[network]
+n = [30, 40]
+bias = [0.21, 0.79]
+
+[sensing]
+encoding = ["direct", "dual"]
+
+[protocol]
+trials = 4
+ticks = 40
+
+[run]
+chunk_epochs = 2
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@given(st.integers(1, 400), st.integers(1, 16))
+def test_shares_cover_the_batch_in_order_with_padding_last(total, count):
+    shares = [Share(count, i, total) for i in range(count)]
+    assert [s.per for s in shares] == [-(-total // count)] * count
+    real = np.concatenate([np.arange(s.start, s.stop) for s in shares])
+    np.testing.assert_array_equal(real, np.arange(total))  # every row once, in order
+    laid = np.concatenate([share_rows(s) for s in shares])  # the processes' rows end to end
+    assert len(laid) == count * shares[0].per
+    np.testing.assert_array_equal(laid[:total], np.arange(total))  # padding only at positions >= total
+    assert all(0 <= r < total for r in laid)
+
+
+@pytest.mark.parametrize("args, words", [
+    ((0, None, None), "processes = 0"),
+    ((2, None, "127.0.0.1:1234"), "needs a process id in [0, 1]"),
+    ((2, 2, "127.0.0.1:1234"), "process id = 2: must be in [0, 1]"),
+    ((3, 0, None), "needs a coordinator address"),
+    ((2, 0, "localhost"), "must be host:port"),
+    ((2, 0, "localhost:99999"), "must be host:port"),
+    ((None, 1, None), "without a process count"),
+])
+def test_bad_process_arguments_are_named(args, words):
+    with pytest.raises(DistributedError, match=None) as e:
+        check_args(*args)
+    assert words in str(e.value)
+
+
+def test_one_process_needs_nothing():
+    assert distributed.initialize() == (1, 0)
+    assert distributed.share(7) == Share(1, 0, 7)
+
+
+def _meet(port, count, ids, timeout=5.0, counts=None):
+    """rendezvous of the given process ids in threads; {id: None or the error text}."""
+    out = {}
+
+    def one(pid, n):
+        try:
+            rendezvous(f"127.0.0.1:{port}", n, pid, timeout)
+            out[pid] = None
+        except DistributedError as e:
+            out[pid] = str(e)
+
+    threads = [threading.Thread(target=one, args=(pid, (counts or {}).get(pid, count))) for pid in ids]
+    for t in threads:
+        t.start()
+        time.sleep(0.05)
+    for t in threads:
+        t.join(30)
+    return out
+
+
+def test_rendezvous_meets_everyone():
+    assert _meet(free_port(), 3, [0, 1, 2]) == {0: None, 1: None, 2: None}
+
+
+def test_rendezvous_names_a_missing_process_within_the_timeout():
+    t0 = time.monotonic()
+    out = _meet(free_port(), 3, [0, 2], timeout=1.5)
+    assert time.monotonic() - t0 < 10
+    assert "process 1 of 3 did not reach the coordinator" in out[0]
+    assert "process 1 of 3 did not reach" in out[2]  # the one that came hears why
+
+
+def test_rendezvous_refuses_disagreeing_process_counts():
+    out = _meet(free_port(), 2, [0, 1], counts={1: 3})
+    assert "process 1 was started with 3 processes, process 0 with 2" in out[0]
+    assert "started with 3 processes" in out[1]
+
+
+def test_rendezvous_without_a_coordinator_is_an_error_not_a_hang():
+    t0 = time.monotonic()
+    out = _meet(free_port(), 2, [1], timeout=1.0)
+    assert time.monotonic() - t0 < 10
+    assert "could not reach the coordinator" in out[1] and "within 1.0 s" in out[1]
+
+
+# ------------------------------------------------------------------ the CLI, 2 processes
+def _env():
+    env = dict(os.environ, BNJAX_CPU_DEVICES="1")
+    env.pop("XLA_FLAGS", None)
+    return env
+
+
+def _launch(cfg, out, count, port, ids=None):
+    return [subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(out), "--no-progress",
+                              "--processes", str(count), "--process-id", str(i), "--coordinator",
+                              f"127.0.0.1:{port}", "--timeout", "60"], env=_env(), stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True) for i in (range(count) if ids is None else ids)]
+
+
+def _wait(procs, timeout=600):
+    outs = [p.communicate(timeout=timeout) for p in procs]
+    return [p.returncode for p in procs], [o[1] for o in outs]
+
+
+def _files(run):
+    out = {"results.csv": (run / "results.csv").read_bytes()}
+    for name in ("history.npz", "final.npz"):
+        with np.load(run / name) as z:
+            out.update({f"{name}/{k}": z[k] for k in z.files})
+    return out
+
+
+def test_two_processes_give_the_one_process_numbers(tmp_path):
+    cfg = tmp_path / "mp.toml"
+    cfg.write_text(CONFIG.format(seed=5))
+    one = subprocess.run([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(tmp_path / "one"),
+                          "--no-progress"], env=_env(), capture_output=True, text=True, timeout=600)
+    assert one.returncode == 0, one.stderr
+    codes, errs = _wait(_launch(cfg, tmp_path / "two", 2, free_port()))
+    assert codes == [0, 0], errs
+    a, b = _files(tmp_path / "one"), _files(tmp_path / "two")
+    assert a.keys() == b.keys()
+    for k in a:
+        if isinstance(a[k], np.ndarray):
+            assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
+        else:
+            assert a[k] == b[k], k
+    import json
+
+    meta = json.loads((tmp_path / "two" / "metadata.json").read_text())
+    assert meta["status"] == "finished" and meta["process_count"] == 2 and meta["device_count"] == 2
+
+
+def test_processes_with_different_configs_stop_before_any_compute(tmp_path):
+    for s in (5, 6):
+        (tmp_path / f"s{s}.toml").write_text(CONFIG.format(seed=s))
+    port = free_port()
+    procs = _launch(tmp_path / "s5.toml", tmp_path / "run", 2, port, ids=[0])
+    procs += _launch(tmp_path / "s6.toml", tmp_path / "run", 2, port, ids=[1])
+    codes, errs = _wait(procs, timeout=300)
+    assert codes == [2, 2], "\n\n".join(e[-3000:] for e in errs)
+    for e in errs:
+        assert "the processes disagree on the config fingerprint" in e
+    assert not (tmp_path / "run").exists()
+
+
+def test_unreachable_coordinator_is_a_clear_error(tmp_path):
+    cfg = tmp_path / "mp.toml"
+    cfg.write_text(CONFIG.format(seed=5))
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(tmp_path / "run"),
+                        "--processes", "2", "--process-id", "1", "--coordinator", f"127.0.0.1:{free_port()}",
+                        "--timeout", "2"], env=_env(), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert "could not reach the coordinator" in r.stderr and "within 2 s" in r.stderr
+    assert time.monotonic() - t0 < 60
