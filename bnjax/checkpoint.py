@@ -5,6 +5,11 @@ run killed mid-save leaves the previous checkpoint intact. Keys are stored as ra
 uint32 key data (the pytrees of bnjax hold key data, not typed keys). Restores use an
 abstract target so the arrays come back with the layout the caller asks for. Each
 checkpoint holds the fingerprint of the config that wrote it (a uint8 leaf).
+
+Several processes (`bnjax.distributed`): every process saves the same tree, its rows of
+each program as global arrays sharded by process (orbax's multi-process mode: each writes
+its own shards, the primary commits). A restore reads the shapes the checkpoint was stored
+with and gives every process all rows, so any process count can resume any checkpoint.
 """
 
 from __future__ import annotations

@@ -184,13 +184,13 @@ def main(argv=None) -> int:
             t = time.perf_counter()
             run = Run.create(exp, args.out)
             run.execute(progress=not args.no_progress, on_eta=_print_eta, pending_stop=_pending_stop)
-            print(f"finished {exp.name}: {exp.robot_steps:.3g} robot-steps in {time.perf_counter() - t:.1f} s "
-                  f"-> {args.out}")
+            print(f"{_who()}finished {exp.name}: {exp.robot_steps:.3g} robot-steps in "
+                  f"{time.perf_counter() - t:.1f} s -> {args.out}")
         elif args.command == "resume":
             from bnjax.runner import Run
 
             run = Run.open(args.dir, restart=args.restart)
-            print(f"resuming {run.exp.name} at epoch {run.epoch}/{run.grid.trials}")
+            print(f"{_who()}resuming {run.exp.name} at epoch {run.epoch}/{run.grid.trials}")
             run.execute(progress=not args.no_progress, pending_stop=_pending_stop)
         elif args.command == "export":
             from bnjax import export, rundir
@@ -247,6 +247,13 @@ def main(argv=None) -> int:
         if run is not None:
             run.close()
     return 0
+
+
+def _who() -> str:
+    """'' for one process, else 'process I of N: '."""
+    import jax
+
+    return "" if jax.process_count() == 1 else f"process {jax.process_index()} of {jax.process_count()}: "
 
 
 def _print_eta(planned: int, seconds_left: float) -> None:
