@@ -9,7 +9,7 @@ array of history.npz and final.npz):
 
 1. one process (the reference);
 2. two processes;
-3. three processes;
+3. three processes (and a 2-replica grid on 3 processes: more processes than replicas);
 4. two processes, process 1 killed with SIGKILL after the first checkpoint; process 0
    then stops by itself (JAX's runtime notices the missing heartbeat within --timeout
    seconds and ends it) or is killed after a grace period; the run is then resumed by
@@ -37,6 +37,23 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+TINY = """
+[experiment]
+name = "tiny"
+preset = "paper"
+seed = 2
+replicas = 2
+[network]
+n = 30
+bias = 0.21
+[sensing]
+encoding = "direct"
+[protocol]
+trials = 4
+ticks = 40
+[run]
+chunk_epochs = 2
+"""
 
 
 def free_port() -> int:
@@ -120,6 +137,16 @@ def main() -> None:
         ok, why = same(ref, files(tmp / f"p{count}"))
         lines.append(f"| whole run | {count} | {time.perf_counter() - t:.0f} | {'identical' if ok else 'DIFFERENT'}: "
                      f"{why} |")
+
+    # more processes than rows: a 2-row grid on 3 processes (process 2 holds only share padding)
+    tiny = tmp / "tiny.toml"
+    tiny.write_text(TINY)
+    finish(launch("run", [str(tiny), "--out", str(tmp / "tiny1")], 1, 0, args.timeout), "tiny, 1 process")
+    t = time.perf_counter()
+    finish(launch("run", [str(tiny), "--out", str(tmp / "tiny3")], 3, free_port(), args.timeout), "tiny, 3")
+    ok, why = same(files(tmp / "tiny1"), files(tmp / "tiny3"))
+    lines.append(f"| a 2-replica grid on more processes than replicas | 3 | {time.perf_counter() - t:.0f} | "
+                 f"{'identical' if ok else 'DIFFERENT'} to 1 process: {why} |")
 
     # 4: SIGKILL process 1 of 2 after the first checkpoint, resume with 3
     run = tmp / "killed"
