@@ -200,6 +200,10 @@ class Batch:
 class GridRun:
     """Every program of an experiment, advanced chunk by chunk through one loop.
 
+    Under `jax.distributed` (several processes) each process's GridRun holds and
+    advances only its share of every program's rows (`Batch.share`); `table()` then
+    covers those rows alone. `bnjax.runner.Run` gathers the whole grid at the end.
+
     Args:
       exp: the validated experiment.
       mechanism: a mechanism object replacing the config's in every program (optional).

@@ -101,8 +101,8 @@ def controlled_table(root):
     lines = ["### Controlled series: the `paper` preset with one option changed (same networks, paired)", "",
              "Median best performance per cell; in brackets the change of the median against the baseline and the "
              "two-sided Wilcoxon signed-rank p-value over the paired replicas (* p < 0.05).", "",
-             "| run | n | " + " | ".join(f"b = {b}" for b in exp0.grid.biases) + " |",
-             "|---|---" + "|---" * len(exp0.grid.biases) + "|"]
+             "| run | n | " + " | ".join(f"b = {b}" for b in _axis(exp0, "network.bias")) + " |",
+             "|---|---" + "|---" * len(_axis(exp0, "network.bias")) + "|"]
     for d in sorted((root / "controlled").iterdir()):
         if not (d / "history.npz").exists():
             continue

@@ -1,0 +1,165 @@
+"""What one node update costs: bnjax's network update against the Numba loop's, alone.
+
+  taskset -c 0 python scripts/update_cost.py [N] [ROBOTS] [TICKS]
+
+Issue 15 asks why bnjax trails the Numba loop at n = 1000. This isolates the part of a
+tick that dominates there (70 % of it, scripts/profile_tick.py): the synchronous update
+of every node, scanned over TICKS ticks for ROBOTS random networks, one core, medians of
+5 runs side by side in one process. Variants (each checked bit for bit against bnjax's):
+
+- bnjax: `network.update` under vmap (planar uint16 indices, one flat gather, the batch
+  offset added inside the loop);
+- int32 hoisted: the flat int32 indices (offsets included) computed once outside the loop;
+- or-combined: the table index as v0 | v1 << 1 | v2 << 2 instead of a sum;
+- int32 nodes: node values held as int32 instead of uint8;
+- interleaved: [n, 3] indices instead of planar [3, n];
+- numba per robot: the Numba loop's own update, robot by robot (one robot's network hot);
+- numba per tick: the same loop, every robot each tick (bnjax's order).
+
+Prints ns per node update.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+import bnjax  # noqa: F401  (XLA flags first)
+import jax
+import jax.numpy as jnp
+from bnjax import network as bn
+
+n = int(sys.argv[1]) if len(sys.argv) > 1 else 1000
+B = int(sys.argv[2]) if len(sys.argv) > 2 else 1000
+T = int(sys.argv[3]) if len(sys.argv) > 3 else 100
+keys = jax.random.split(jax.random.key(0), B)
+nets = jax.vmap(lambda k: bn.random_network(k, n, 0.5))(keys)
+x0 = jax.random.bernoulli(jax.random.key(1), 0.5, (B, n)).astype(jnp.uint8)
+planar = bn.planar_inputs(nets)
+tables = nets.tables
+offset = (jnp.arange(B, dtype=jnp.int32) * n)[:, None, None]
+
+
+def scan(body, x):
+    return jax.lax.scan(lambda c, _: (body(c), None), x, None, length=T)[0]
+
+
+@jax.jit
+def plain(planar, tables, x):
+    return scan(lambda x: jax.vmap(bn._update)(planar, tables, x), x)
+
+
+@jax.jit
+def hoisted(planar, tables, x):
+    flat = planar.astype(jnp.int32) + offset
+
+    def body(x):
+        v = x.reshape(-1).at[flat].get(mode="promise_in_bounds")
+        return ((tables >> bn._table_index(jnp.swapaxes(v, 0, 1)).astype(tables.dtype)) & 1).astype(jnp.uint8)
+
+    return scan(body, x)
+
+
+@jax.jit
+def or_combined(planar, tables, x):
+    flat = planar.astype(jnp.int32) + offset
+
+    def body(x):
+        v = jnp.swapaxes(x.reshape(-1).at[flat].get(mode="promise_in_bounds"), 0, 1)
+        return ((tables >> (v[0] | (v[1] << 1) | (v[2] << 2))) & 1).astype(jnp.uint8)
+
+    return scan(body, x)
+
+
+@jax.jit
+def int32_nodes(planar, tables, x):
+    flat = planar.astype(jnp.int32) + offset
+    t32 = tables.astype(jnp.int32)
+
+    def body(x):
+        v = jnp.swapaxes(x.reshape(-1).at[flat].get(mode="promise_in_bounds"), 0, 1)
+        return (t32 >> (v[0] | (v[1] << 1) | (v[2] << 2))) & 1
+
+    return scan(body, x.astype(jnp.int32)).astype(jnp.uint8)
+
+
+@jax.jit
+def interleaved(planar, tables, x):
+    flat = jnp.swapaxes(planar.astype(jnp.int32), 1, 2) + offset
+
+    def body(x):
+        v = x.reshape(-1).at[flat].get(mode="promise_in_bounds")  # [B, n, 3]
+        return ((tables >> (v[..., 0] | (v[..., 1] << 1) | (v[..., 2] << 2))) & 1).astype(jnp.uint8)
+
+    return scan(body, x)
+
+
+def timed(f, *args):
+    f(*args)
+    ts = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*args))
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def main():
+    ref = np.asarray(plain(planar, tables, x0))
+    rows = []
+    for name, f in [("bnjax (network.update)", plain), ("int32 hoisted", hoisted), ("or-combined", or_combined),
+                    ("int32 nodes", int32_nodes), ("interleaved [n, 3]", interleaved)]:
+        assert (np.asarray(f(planar, tables, x0)) == ref).all(), name
+        rows.append((name, timed(f, planar, tables, x0)))
+    try:
+        from numba import njit
+    except ImportError:
+        njit = None
+    if njit is not None:
+        inputs = np.ascontiguousarray(np.asarray(nets.inputs))
+        tab = np.asarray(tables)
+        x = np.asarray(x0)
+
+        @njit(cache=False)
+        def per_robot(inputs, tables, x0, T):
+            out = np.empty_like(x0)
+            for r in range(x0.shape[0]):
+                a = x0[r].copy()
+                b = np.empty_like(a)
+                for _ in range(T):
+                    for i in range(a.shape[0]):
+                        idx = a[inputs[r, i, 0]] + 2 * a[inputs[r, i, 1]] + 4 * a[inputs[r, i, 2]]
+                        b[i] = (tables[r, i] >> idx) & 1
+                    a, b = b, a
+                out[r] = a
+            return out
+
+        @njit(cache=False)
+        def per_tick(inputs, tables, x0, T):
+            a = x0.copy()
+            b = np.empty_like(a)
+            for _ in range(T):
+                for r in range(a.shape[0]):
+                    for i in range(a.shape[1]):
+                        idx = a[r, inputs[r, i, 0]] + 2 * a[r, inputs[r, i, 1]] + 4 * a[r, inputs[r, i, 2]]
+                        b[r, i] = (tables[r, i] >> idx) & 1
+                a, b = b, a
+            return a
+
+        for name, f in [("numba per robot", per_robot), ("numba per tick", per_tick)]:
+            assert (f(inputs, tab, x, T) == ref).all(), name
+            ts = []
+            for _ in range(5):
+                t0 = time.perf_counter()
+                f(inputs, tab, x, T)
+                ts.append(time.perf_counter() - t0)
+            rows.append((name, float(np.median(ts))))
+    print(f"n = {n}, {B} robots, {T} ticks, {jax.local_device_count()} device(s); ns per node update (median of 5):")
+    for name, t in rows:
+        print(f"  {name:26s} {t / T / B / n * 1e9:6.3f}")
+
+
+if __name__ == "__main__":
+    main()
