@@ -24,6 +24,20 @@ from bnjax import distributed
 from bnjax.distributed import local_value
 
 
+def _names(path) -> tuple:
+    """A leaf's path as plain names (a dataclass field and the dict key orbax stores it
+    under are the same name)."""
+    out = []
+    for k in path:
+        for attr in ("key", "name", "idx"):
+            if hasattr(k, attr):
+                out.append(str(getattr(k, attr)))
+                break
+        else:
+            out.append(str(k))
+    return tuple(out)
+
+
 class CheckpointError(RuntimeError):
     """A checkpoint belongs to another config."""
 
@@ -62,7 +76,7 @@ class Checkpoints:
         if tree is None:
             return None
         flat = jax.tree_util.tree_flatten_with_path(tree, is_leaf=lambda x: hasattr(x, "shape"))[0]
-        return {jax.tree_util.keystr(p): tuple(x.shape) for p, x in flat if hasattr(x, "shape")}
+        return {_names(p): tuple(x.shape) for p, x in flat if hasattr(x, "shape")}
 
     def restore(self, step: int, like):
         """Restore `step` whole into the structure and dtypes of `like`, with the shapes it
@@ -73,7 +87,7 @@ class Checkpoints:
         sharding = distributed.replicated()
 
         def target(path, x):
-            shape = shapes.get(jax.tree_util.keystr(path), np.shape(x))
+            shape = shapes.get(_names(path), np.shape(x))
             dtype = x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype
             return jax.ShapeDtypeStruct(shape, dtype, sharding=sharding)
 

@@ -196,3 +196,26 @@ def test_unreachable_coordinator_is_a_clear_error(tmp_path):
     assert r.returncode == 2, r.stderr
     assert "could not reach the coordinator" in r.stderr and "within 2 s" in r.stderr
     assert time.monotonic() - t0 < 60
+
+
+def test_a_checkpoint_restores_with_its_stored_rows(tmp_path):
+    """A checkpoint written by several processes holds share padding after the batch's
+    rows; a restore must read the stored shapes (matched through dataclass fields and
+    dict keys alike), whatever rows the caller's own tree has."""
+    from bnjax.adaptation import Trial
+    from bnjax.checkpoint import Checkpoints
+
+    stored = {"epoch": np.int64(3), "programs": {"p0": {
+        "trial": Trial(np.arange(5, dtype=np.float32), np.ones(5, bool), np.arange(5, dtype=np.int32),
+                       np.arange(5, dtype=np.float32) * 2),
+        "history": {"q": np.arange(10, dtype=np.int32).reshape(5, 2)}}}}
+    ck = Checkpoints(tmp_path / "ck")
+    ck.save(3, stored)
+    like = {"epoch": np.int64(0), "programs": {"p0": {
+        "trial": Trial(*(np.zeros(3, d) for d in (np.float32, bool, np.int32, np.float32))),
+        "history": {"q": np.zeros((3, 2), np.int32)}}}}
+    got = ck.restore(3, like)
+    ck.close()
+    assert np.asarray(got["programs"]["p0"]["history"]["q"]).shape == (5, 2)
+    np.testing.assert_array_equal(np.asarray(got["programs"]["p0"]["trial"].best_fitness), np.arange(5) * 2.0)
+    assert int(np.asarray(got["epoch"])) == 3
