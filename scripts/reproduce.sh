@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Regenerate everything in results/ from the committed configs (see results/REPRODUCTION.md).
 #   bash scripts/reproduce.sh            # the replica counts used for results/ on a 2-core CPU
-#   REPLICAS_AUTHORS=100 REPLICAS_PAPER=1000 bash scripts/reproduce.sh   # the full experiments
+#   REPLICAS_PAPER=200 bash scripts/reproduce.sh   # a smaller paper grid (its first replicas, same numbers)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RA=${REPLICAS_AUTHORS:-100}
-RP=${REPLICAS_PAPER:-200}
+RP=${REPLICAS_PAPER:-1000}
 RUNS=${RUNS:-runs}
 run() {  # run or resume a run directory
   local cfg=$1 out=$2; shift 2
