@@ -127,7 +127,9 @@ def main(argv=None) -> int:
         t = {k: v[keep] for k, v in t.items()}
     perf = t["best_performance"]
     which = f", {a.encoding} encoding" if a.encoding else ""
-    print(f"# Tables from `{d}/analysis.csv` ({len(perf)} replicas{which})\n")
+    counts = sorted({int(m.sum()) for _, _, m in cells(t)})
+    per_cell = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+    print(f"# Tables from `{d}/analysis.csv` ({len(perf)} replicas, {per_cell} per cell{which})\n")
     print("## 1. Is the regime preserved in closed loop?\n")
     print("Medians per cell; p: Wilcoxon signed-rank, open against closed, paired by replica.\n")
     print("| n | bias | 2kb(1-b) | sensitivity open | closed | p | Derrida slope open | closed | p |")
@@ -158,7 +160,7 @@ def main(argv=None) -> int:
               f"{fmt(float(np.median(q)))} | {fmt(float(np.percentile(q, 5)))} | {fmt(float(np.percentile(q, 95)))} |")
 
     print("\n## 2. Which measure predicts performance?\n")
-    print("Spearman's rho of each measure against best performance; within each cell (100 "
+    print(f"Spearman's rho of each measure against best performance; within each cell ({per_cell} "
           "replicas, count used in brackets when fewer) and pooled over the five biases of one n.\n")
     ns = sorted({int(n) for n in t["n"]})
     biases = sorted({float(b) for b in t["bias"]})
