@@ -88,8 +88,7 @@ class Checkpoints:
 
         def target(path, x):
             shape = shapes.get(_names(path), np.shape(x))
-            dtype = x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype
-            return jax.ShapeDtypeStruct(shape, dtype, sharding=sharding)
+            return jax.ShapeDtypeStruct(shape, np.asarray(x).dtype, sharding=sharding)
 
         abstract = jax.tree_util.tree_map_with_path(target, like)
         return self._mngr.restore(step, args=ocp.args.StandardRestore(abstract))

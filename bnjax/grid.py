@@ -179,22 +179,26 @@ class Batch:
     params: object
     life: object
     history: dict
-    size: int
-    share: Share | None = None
+    share: Share
 
     @property
     def trials(self) -> int:
         return self.program.protocol.trials
 
     @property
+    def size(self) -> int:
+        """Real rows this process holds."""
+        return self.share.size
+
+    @property
     def held(self) -> int:
         """Rows this process computes (real rows and share padding)."""
-        return self.share.per if self.share is not None else self.size
+        return self.share.per
 
     @property
     def total(self) -> int:
         """Rows of the whole batch, over all processes."""
-        return self.share.total if self.share is not None else self.size
+        return self.share.total
 
 
 class GridRun:
@@ -224,15 +228,14 @@ class GridRun:
             program = program_of(group, mechanism)
             arena = arena_of(group[0])
             part = distributed.share(len(group) * n_rep)
-            take = share_rows(part) if part.count > 1 else None
-            rows, params, life = make_batch(exp, group, [index[id(c)] for c in group], program, arena, take)
+            rows, params, life = make_batch(exp, group, [index[id(c)] for c in group], program, arena,
+                                            share_rows(part))
             b = len(rows["replica"])
             rows = {k: v[:part.size] for k, v in rows.items()}
             e = program.protocol.trials
             hist = {"fitness": np.full((b, e), np.nan, np.float32), "accepted": np.zeros((b, e), bool),
                     "q": np.full((b, e), -1, np.int32), "best_fitness": np.full((b, e), np.nan, np.float32)}
-            self.batches.append(Batch(program, arena, group, rows, shard(params, b), shard(life, b), hist, part.size,
-                                      part))
+            self.batches.append(Batch(program, arena, group, rows, shard(params, b), shard(life, b), hist, part))
         self.epoch = 0
         self._fns = {}
 
@@ -302,11 +305,10 @@ class GridRun:
         self.epoch = int(tree["epoch"])
         for i, b in enumerate(self.batches):
             t = tree["programs"][f"p{i}"]
-            take = share_rows(b.share) if b.share is not None and b.share.count > 1 else np.arange(b.total)
+            take = share_rows(b.share)
 
             def mine(x, take=take):
-                x = distributed.local_value(x)
-                return x if (len(take) == x.shape[0] and (take == np.arange(len(take))).all()) else x[take]
+                return distributed.local_value(x)[take]
 
             b.life = shard(jax.tree.map(lambda x: jnp.asarray(mine(x)), t["life"]), b.held)
             b.history = {k: mine(v) for k, v in t["history"].items()}
@@ -326,7 +328,7 @@ class GridRun:
             b.life = jax.tree.map(lambda x, n=total: distributed.local_value(x)[:n], t["life"])
             b.params = None
             b.history = {k: distributed.local_value(v)[:total] for k, v in t["history"].items()}
-            b.size, b.share = total, None
+            b.share = Share(1, 0, total)
 
     def table(self) -> dict[str, np.ndarray]:
         """Per-replica columns over all programs, in batch order: n, bias, encoding,

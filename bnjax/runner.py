@@ -210,7 +210,7 @@ class Run:
             if jax.process_count() > 1:  # process 0 writes the results from the whole last checkpoint
                 step = ck.latest()
                 if step is not None:
-                    like = self._checkpoint_tree()
+                    like = dict(g.state_tree(), fingerprint=np.zeros(len(self.exp.fingerprint()), np.uint8))
                     whole = ck.restore(step, like)
                     if primary:
                         whole.pop("fingerprint")

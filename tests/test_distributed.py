@@ -70,7 +70,7 @@ def test_shares_cover_the_batch_in_order_with_padding_last(total, count):
     ((None, 1, None), "without a process count"),
 ])
 def test_bad_process_arguments_are_named(args, words):
-    with pytest.raises(DistributedError, match=None) as e:
+    with pytest.raises(DistributedError) as e:
         check_args(*args)
     assert words in str(e.value)
 
