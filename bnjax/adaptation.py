@@ -103,9 +103,22 @@ def init_life(key, net: BooleanNetwork, arena: Arena, protocol: Protocol, bot: F
     robot's state is a `robot.State` or, with `protocol.physics` "dynamics2d", a
     `robot.SolverState` at rest at the start pose in `arena`; the keys drawn are the same
     either way (the same networks, couplings, poses and streams: a paired design)."""
-    k_sim, k_adapt, k_coupling, k_pose = jax.random.split(key, 4)
+    k_sim, k_adapt, k_coupling, k_pose = life_keys(key)
     pose = protocol.start if protocol.start_pose == "fixed" else random_pose(k_pose, arena, bot)
     sim = robot.init_state(k_sim, net.inputs.shape[-2], pose, bot.num_sensors, protocol.physics, arena)
+    return fresh_life(k_adapt, k_coupling, net, sim, protocol, bot, initial_best, temperature)
+
+
+def life_keys(key) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """(k_sim, k_adapt, k_coupling, k_pose): the four keys a life key splits into (the
+    noise stream, the proposals, the initial coupling, a random start pose)."""
+    return tuple(jax.random.split(key, 4))
+
+
+def fresh_life(k_adapt, k_coupling, net: BooleanNetwork, sim, protocol: Protocol, bot: FootBot = FOOTBOT,
+               initial_best=-math.inf, temperature=0.0) -> tuple[Life, jax.Array]:
+    """(Life, initial coupling int32[S]) of a robot whose start state is `sim` (None for a
+    robot of a `bnjax.swarm` arena, whose state the arena holds)."""
     c0 = initial_coupling(k_coupling, net, protocol.initial_coupling, protocol.coupling_excludes_outputs,
                           bot.num_sensors)
     g0 = protocol.mechanism.init(net, c0)

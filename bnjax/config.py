@@ -9,10 +9,11 @@ fields take the preset's value, see `PRESETS`):
 
   [experiment]  name, preset, seed, replicas
   [arena]       layout ("paper" | "walls" | "none"), size, wall, central_box, boxes,
-                cylinders, start_pose ("fixed" | "random"), start = [x, y, heading_deg]
+                cylinders, start_pose ("fixed" | "random"), start = [x, y, heading_deg],
+                starts = [[x, y, heading_deg], ...] (several robots)
   [network]     n, k, bias, self_loops, output_bias
   [sensing]     encoding ("direct" | "dual"), noise, threshold, saturation
-  [robot]       wheel_speed, physics ("rule" | "dynamics2d")
+  [robot]       wheel_speed, physics ("rule" | "dynamics2d"), count, network ("own" | "shared")
   [protocol]    trials, ticks, acceptance ("greater" | "greater_equal" | "anneal"),
                 retest, initial_best, temperature, schedule, schedule_steps, schedule_rate
   [mechanism]   name ("inputs" | "outputs" | "inputs_outputs" | "structure" |
@@ -67,6 +68,8 @@ START_POSES = ("fixed", "random")
 LAYOUTS = ("paper", "walls", "none")
 #: `robot.physics`: MODEL.md's velocity rule, or ARGoS's dynamics2d contact solver (bnjax.robot).
 PHYSICS = ("rule", "dynamics2d")
+#: `robot.network`: every robot of an arena its own network, or all clones of robot 0's.
+NETWORKS = ("own", "shared")
 #: Largest k: truth tables of 2**k entries are packed into one unsigned integer (uint32).
 MAX_K = 5
 
@@ -110,6 +113,7 @@ FIELDS: dict[str, Field] = {
     "arena.cylinders": Field(list, (), sweepable=False, doc="cylinders [[cx, cy, radius], ...] (m)"),
     "arena.start_pose": Field(str, "fixed", choices=START_POSES, doc="'fixed': every replica starts at arena.start; 'random': a uniform free pose per replica"),
     "arena.start": Field(list, (-1.25, 0.0, -90.0), sweepable=False, doc="[x, y, heading] of the fixed start pose (m, m, degrees)"),
+    "arena.starts": Field(list, (), sweepable=False, doc="[[x, y, heading], ...]: fixed start poses of several robots (m, m, degrees); robot r takes the r-th (empty: arena.start, one robot)"),
     # [network]
     "network.n": Field(int, 100, lo=4, hi=100_000, doc="nodes of each network"),
     "network.k": Field(int, 3, lo=1, hi=MAX_K, doc="inputs per node"),
@@ -123,7 +127,9 @@ FIELDS: dict[str, Field] = {
     "sensing.saturation": Field(float, 1.0, traced=True, lo=0.0, hi=1.0, doc="readings above it count as 1 in p_max (1.0: none)"),
     # [robot]
     "robot.wheel_speed": Field(float, 0.05, traced=True, lo=0.0, hi=0.3, doc="speed of a wheel that is ON (m/s); static under physics 'dynamics2d'"),
-    "robot.physics": Field(str, "rule", choices=PHYSICS, doc="the body's physics: 'rule', MODEL.md's velocity rule; 'dynamics2d', ARGoS's own contact solver (one robot per arena; slower, see docs/model.md; its wheel speed is static)"),
+    "robot.physics": Field(str, "rule", choices=PHYSICS, doc="the body's physics: 'rule', MODEL.md's velocity rule; 'dynamics2d', ARGoS's own contact solver (slower, see docs/model.md; its wheel speed is static)"),
+    "robot.count": Field(int, 1, lo=1, hi=256, doc="robots per arena (more than 1 needs physics 'dynamics2d'; each its own network, coupling, noise and adaptation)"),
+    "robot.network": Field(str, "own", choices=NETWORKS, doc="several robots: 'own', each robot its own random network; 'shared', every robot starts with robot 0's network (clones with their own states)"),
     # [protocol]
     "protocol.trials": Field(int, 120, lo=1, hi=10_000_000, doc="trials (adaptation epochs) in a life"),
     "protocol.ticks": Field(int, 1200, lo=1, hi=10_000_000, doc="ticks per trial (10 ticks = 1 s)"),
@@ -155,7 +161,8 @@ RUN_FIELDS = ("run.chunk_epochs",)
 #: written before them implied: the fingerprint leaves such a field out while it holds
 #: that value (see module doc), so old run directories and checkpoints keep resuming.
 #: Add a new field here with its old behaviour's value; never remove an entry.
-FINGERPRINT_DEFAULTS: dict[str, Any] = {"robot.physics": "rule"}
+FINGERPRINT_DEFAULTS: dict[str, Any] = {"robot.physics": "rule", "arena.starts": (), "robot.count": 1,
+                                        "robot.network": "own"}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
@@ -301,7 +308,7 @@ class Experiment:
     @property
     def robot_steps(self) -> int:
         r = len(self.replica_indices())
-        return sum(c["protocol.trials"] * c["protocol.ticks"] * r for c in self.cells())
+        return sum(c["protocol.trials"] * c["protocol.ticks"] * c["robot.count"] * r for c in self.cells())
 
     def to_dict(self) -> dict[str, Any]:
         """The experiment as nested tables, every field written out."""
@@ -416,10 +423,14 @@ def _parse_field(name: str, f: Field, value):
 def _parse_list_field(name: str, value):
     _check_type(name, value, list)
     if name == "arena.start":
-        if len(value) != 3 or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                                  for v in value):
+        if not _is_pose(value):
             raise ConfigError(f"{name} = {value!r}: must be [x, y, heading_degrees], three finite numbers")
         return tuple(float(v) for v in value)
+    if name == "arena.starts":
+        for i, item in enumerate(value):
+            if not _is_pose(item):
+                raise ConfigError(f"{name}[{i}] = {item!r}: must be [x, y, heading_degrees], three finite numbers")
+        return tuple(tuple(float(v) for v in item) for item in value)
     width = 4 if name == "arena.boxes" else 3
     what = "[cx, cy, size_x, size_y]" if width == 4 else "[cx, cy, radius]"
     out = []
@@ -431,6 +442,18 @@ def _parse_list_field(name: str, value):
             raise ConfigError(f"{name}[{i}] = {item!r}: sizes and radii must be positive (m)")
         out.append(tuple(float(v) for v in item))
     return tuple(out)
+
+
+def _is_pose(value) -> bool:
+    return isinstance(value, list) and len(value) == 3 and all(
+        not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) for v in value)
+
+
+def start_poses(cell) -> list[tuple[float, float, float]]:
+    """The fixed start poses (x, y, heading in degrees) of a cell's `robot.count` robots:
+    the first robot.count of `arena.starts`, or `arena.start` when that list is empty."""
+    starts = cell["arena.starts"]
+    return list(starts[:cell["robot.count"]]) if starts else [cell["arena.start"]]
 
 
 def arena_obstacles(cell) -> tuple[list[tuple], list[tuple]]:
@@ -493,10 +516,86 @@ def _validate_cells(exp: Experiment) -> None:
             raise ConfigError(f"network.n = {n}{where}: must be >= {s + 3} when sensors need distinct free "
                               "non-output nodes (random initial coupling or distinct_uncoupled perturbation)")
         arena_key = (c["arena.layout"], c["arena.size"], c["arena.wall"], c["arena.central_box"],
-                     c["arena.start_pose"])
+                     c["arena.start_pose"], c["robot.count"])
         if arena_key not in seen_arenas:
             seen_arenas.add(arena_key)
+            _validate_robots(c, where)
             _validate_arena(c, where)
+
+
+def _validate_robots(c: Cell, where: str) -> None:
+    m = c["robot.count"]
+    if m > 1 and c["robot.physics"] != "dynamics2d":
+        raise ConfigError(f"robot.count = {m} needs robot.physics = 'dynamics2d', not {c['robot.physics']!r}: the "
+                          f"velocity rule does not model robots pushing robots (MODEL.md, 'Several robots'){where}")
+    if m > 1 and c["arena.start_pose"] == "fixed" and len(c["arena.starts"]) < m:
+        raise ConfigError(f"robot.count = {m} with arena.start_pose = 'fixed' needs {m} poses in arena.starts, "
+                          f"which lists {len(c['arena.starts'])}{where}; or use arena.start_pose = 'random'")
+    if m > 1:
+        fit = robots_that_fit(c)
+        if m > fit:
+            raise ConfigError(f"robot.count = {m}: at most {fit} robots fit in this arena with MODEL.md's start "
+                              f"clearances (centres more than 2R = {2 * _R:.4f} m apart, bodies 1 cm clear of "
+                              f"every obstacle; counted on a hexagonal packing){where}")
+        most = fit // RANDOM_FIT_FRACTION
+        if c["arena.start_pose"] == "random" and m > most:
+            raise ConfigError(f"robot.count = {m} with arena.start_pose = 'random': at most {most} robots (1/"
+                              f"{RANDOM_FIT_FRACTION} of the {fit} that fit) are drawn reliably by rejection; list "
+                              f"the poses in arena.starts for denser arenas{where}")
+
+
+_FIT_CACHE: dict = {}
+#: Random start poses are drawn by rejection (`bnjax.swarm.random_poses`); this fraction
+#: of what fits keeps every robot's 64 candidates likely to hold a free one.
+RANDOM_FIT_FRACTION = 8
+
+
+def robots_that_fit(cell, clearance: float = 0.01) -> int:
+    """How many robots fit in a cell's arena with MODEL.md's start clearances, counted on a
+    hexagonal lattice of spacing 2R + 1 mm (the densest packing of equal disks) whose
+    points are kept where the body clears every obstacle by `clearance` (m); the best of
+    16 lattice offsets. A packing that works, so a lower bound on what fits (cached)."""
+    boxes, circles = arena_obstacles(cell)
+    key = (tuple(boxes), tuple(circles), clearance)
+    if key in _FIT_CACHE:
+        return _FIT_CACHE[key]
+    (lox, loy), (hix, hiy) = _bounds(boxes, circles)
+    s = 2 * _R + 1e-3
+    h = s * math.sqrt(3) / 2
+    best = 0
+    for ox in (0.0, s / 4, s / 2, 3 * s / 4):
+        for oy in (0.0, h / 4, h / 2, 3 * h / 4):
+            count, row, y = 0, 0, loy + oy
+            while y <= hiy:
+                x = lox + ox + (s / 2 if row % 2 else 0.0)
+                while x <= hix:
+                    count += free_clearance(x, y, boxes, circles)[0] > _R + clearance
+                    x += s
+                y += h
+                row += 1
+            best = max(best, count)
+    _FIT_CACHE[key] = best
+    return best
+
+
+def _validate_start_poses(c: Cell, boxes, circles, where: str) -> None:
+    """Fixed start poses: every body clear of every obstacle, centres more than 2R apart."""
+    poses = start_poses(c)
+    name = "arena.starts" if c["arena.starts"] else "arena.start"
+    for i, (x, y, _) in enumerate(poses):
+        d, j = free_clearance(x, y, boxes, circles)
+        if d < _R:
+            what = f"box {j} {list(boxes[j])}" if j < len(boxes) else f"cylinder {j - len(boxes)} {list(circles[j - len(boxes)])}"
+            label = f"{name}[{i}] = {list(poses[i])}" if c["arena.starts"] else f"{name} = {list(poses[i])}"
+            raise ConfigError(f"{label}: the robot body (radius {_R:.4f} m) overlaps {what} (arena order: walls, "
+                              f"central box, arena.boxes; then arena.cylinders){where}")
+    for i in range(len(poses)):
+        for j in range(i + 1, len(poses)):
+            dist = math.hypot(poses[i][0] - poses[j][0], poses[i][1] - poses[j][1])
+            if dist <= 2 * _R:
+                raise ConfigError(f"arena.starts[{i}] = {list(poses[i])} and arena.starts[{j}] = {list(poses[j])}: "
+                                  f"the two robots overlap (centres {dist:.4f} m apart; they must be more than "
+                                  f"2R = {2 * _R:.4f} m apart){where}")
 
 
 def _cell_label(exp: Experiment, cell: Cell) -> str:
@@ -523,12 +622,7 @@ def _validate_arena(c: Cell, where: str) -> None:
         raise ConfigError("arena: no obstacles at all (layout 'none' and no boxes or cylinders); the robot "
                           "would drive off forever")
     if c["arena.start_pose"] == "fixed":
-        x, y, _ = c["arena.start"]
-        d, i = free_clearance(x, y, boxes, circles)
-        if d < _R:
-            what = f"box {i} {list(boxes[i])}" if i < len(boxes) else f"cylinder {i - len(boxes)} {list(circles[i - len(boxes)])}"
-            raise ConfigError(f"arena.start = {list(c['arena.start'])}: the robot body (radius {_R:.4f} m) overlaps "
-                              f"{what} (arena order: walls, central box, arena.boxes; then arena.cylinders){where}")
+        _validate_start_poses(c, boxes, circles, where)
     else:
         lo, hi = _bounds(boxes, circles)
         import numpy as np

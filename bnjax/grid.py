@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bnjax import adaptation, distributed, robot
+from bnjax import adaptation, distributed, robot, swarm
 from bnjax import config as cfg
 from bnjax.acceptance import Acceptance
 from bnjax.arena import Arena, make_arena
@@ -38,6 +38,12 @@ from bnjax.sharding import per_device, shard
 
 ENCODINGS = cfg.ENCODINGS
 HISTORY_FIELDS = ("fitness", "accepted", "q", "best_fitness")
+#: Arena measures a program of several robots also records per trial (`swarm.SwarmTrial`).
+ARENA_FIELDS = ("contacts", "clearance")
+#: History fill values (a trial not run yet; an arena measure of one robot).
+FILL = {"fitness": np.nan, "accepted": False, "q": -1, "best_fitness": np.nan, "contacts": -1, "clearance": np.nan}
+DTYPES = {"fitness": np.float32, "accepted": bool, "q": np.int32, "best_fitness": np.float32, "contacts": np.int32,
+          "clearance": np.float32}
 #: The traced per-robot values of a batch, and the config field each comes from.
 TRACED = {"bias": "network.bias", "output_bias": "network.output_bias", "noise": "sensing.noise",
           "threshold": "sensing.threshold", "saturation": "sensing.saturation",
@@ -68,6 +74,10 @@ class Program:
       bot: the robot constants; `bot.wheel_speed` is the largest wheel speed of the
         batch (the bound the exact culling reach assumes; under physics "dynamics2d"
         the program's one wheel speed, which the solver's drive runs at).
+      shared_network: several robots per arena (`protocol.robots` > 1) start with
+        robot 0's network (config `robot.network = "shared"`).
+
+    A batch row is an arena: one robot, or `protocol.robots` robots (`bnjax.swarm`).
     """
 
     n: int
@@ -75,6 +85,11 @@ class Program:
     self_loops: bool
     protocol: Protocol
     bot: FootBot = FOOTBOT
+    shared_network: bool = False
+
+    @property
+    def robots(self) -> int:
+        return self.protocol.robots
 
 
 def arena_of(cell) -> Arena:
@@ -90,18 +105,20 @@ def program_of(cells: list, mechanism=None) -> Program:
     mech = mechanism or from_fields(c["mechanism.name"], c["mechanism.perturbation"], c["mechanism.q_min"],
                                     c["mechanism.q_max"], c["mechanism.exclude_outputs"], c["mechanism.p_outputs"],
                                     c["network.self_loops"])
-    start = c["arena.start"]
+    poses = [(x, y, math.radians(h)) if (x, y, h) != (-1.25, 0.0, -90.0) else robot.START_POSE
+             for x, y, h in cfg.start_poses(c)]
+    m = c["robot.count"]
     protocol = Protocol(
         trials=c["protocol.trials"], ticks=c["protocol.ticks"], mechanism=mech,
         acceptance=Acceptance(c["protocol.acceptance"], c["protocol.schedule"], c["protocol.schedule_steps"],
                               c["protocol.schedule_rate"]),
         retest=c["protocol.retest"], initial_coupling=c["mechanism.initial_coupling"],
         coupling_excludes_outputs=c["mechanism.exclude_outputs"], start_pose=c["arena.start_pose"],
-        start=(start[0], start[1], math.radians(start[2])) if tuple(start) != (-1.25, 0.0, -90.0)
-        else robot.START_POSE, physics=c["robot.physics"])
+        start=poses[0], physics=c["robot.physics"], robots=m, starts=tuple(poses) if m > 1 else ())
     speed = max(cell["robot.wheel_speed"] for cell in cells)
     bot = FOOTBOT if speed == FOOTBOT.wheel_speed else dataclasses.replace(FOOTBOT, wheel_speed=speed)
-    return Program(n=c["network.n"], k=c["network.k"], self_loops=c["network.self_loops"], protocol=protocol, bot=bot)
+    return Program(n=c["network.n"], k=c["network.k"], self_loops=c["network.self_loops"], protocol=protocol, bot=bot,
+                   shared_network=m > 1 and c["robot.network"] == "shared")
 
 
 def rows_of(cells: list, replicas: tuple[int, ...], cell_ids: list[int]) -> dict[str, np.ndarray]:
@@ -122,22 +139,39 @@ def rows_of(cells: list, replicas: tuple[int, ...], cell_ids: list[int]) -> dict
 
 @partial(jax.jit, static_argnames=("program",))
 def build_batch(keys, rows: dict, program: Program, arena: Arena):
-    """Networks, params and lives of a batch of replicas.
+    """Networks, params and lives of a batch of replicas (arenas).
 
     Args:
       keys: [B] replica keys; rows: dict of float32[B] traced values and bool[B] "dual".
     Returns:
-      (params, life), each with a leading axis B.
+      (params, life, placed), each with a leading axis B. One robot per arena: its
+      `robot.Params` and `adaptation.Life`, placed None. M robots: `robot.Params` [B, M],
+      `swarm.SwarmLife`, placed bool[B, M] (False: a random start pose not found).
+      Robot r of an arena has key fold_in(replica key, r), split as one robot's is.
     """
+    m = program.robots
+
+    def network(k, row):
+        return random_network(k, program.n, row["bias"], program.k, row["output_bias"], program.self_loops)
 
     def one(key, row):
-        k_net, k_life = jax.random.split(key)
-        net = random_network(k_net, program.n, row["bias"], program.k, row["output_bias"], program.self_loops)
-        life, c0 = adaptation.init_life(k_life, net, arena, program.protocol, program.bot, row["initial_best"],
-                                        row["temperature"])
-        params = robot.Params(net, arena, c0, row["dual"], row["noise"], row["saturation"], row["threshold"],
-                              row["wheel_speed"])
-        return params, life
+        if m == 1:
+            k_net, k_life = jax.random.split(key)
+            net = network(k_net, row)
+            life, c0 = adaptation.init_life(k_life, net, arena, program.protocol, program.bot, row["initial_best"],
+                                            row["temperature"])
+            params = robot.Params(net, arena, c0, row["dual"], row["noise"], row["saturation"], row["threshold"],
+                                  row["wheel_speed"])
+            return params, life, None
+        split = jax.vmap(lambda r: jax.random.split(jax.random.fold_in(key, r)))(jnp.arange(m))
+        nets = jax.vmap(lambda k: network(k, row))(split[:, 0])
+        if program.shared_network:
+            nets = jax.tree.map(lambda x: jnp.broadcast_to(x[:1], x.shape), nets)
+        life, c0, placed = swarm.init_life(split[:, 1], nets, arena, program.protocol, program.bot,
+                                           row["initial_best"], row["temperature"])
+        params = jax.vmap(lambda net, c: robot.Params(net, arena, c, row["dual"], row["noise"], row["saturation"],
+                                                      row["threshold"], row["wheel_speed"]))(nets, c0)
+        return params, life, placed
 
     return jax.vmap(one)(keys, rows)
 
@@ -145,14 +179,26 @@ def build_batch(keys, rows: dict, program: Program, arena: Arena):
 def make_batch(exp: cfg.Experiment, cells: list, cell_ids: list[int], program: Program, arena: Arena,
                take: np.ndarray | None = None):
     """(rows, params, life) of one program's batch; `take`: only these rows of it, in
-    this order (a process's share; a row's robot is the same whatever else is taken)."""
+    this order (a process's share; a row's robot is the same whatever else is taken).
+
+    Raises ConfigError when a robot of an arena with random start poses found no free
+    pose (`swarm.random_poses`), naming the arena."""
     rows = rows_of(cells, exp.replica_indices(), cell_ids)
     if take is not None:
         rows = {k: v[take] for k, v in rows.items()}
     keys = replica_keys(exp.seed, program.n, rows["bias"], rows["encoding"], rows["replica"])
     traced = {k: jnp.asarray(rows[k], jnp.float32) for k in TRACED}
     traced["dual"] = jnp.asarray(rows["encoding"] == 1)
-    params, life = build_batch(keys, traced, program, arena)
+    params, life, placed = build_batch(keys, traced, program, arena)
+    if placed is not None and not bool(np.all(placed)):
+        a, r = map(int, np.argwhere(~np.asarray(placed))[0])
+        cells_all = exp.cells()
+        cell = cells_all[int(rows["cell"][a])]
+        raise cfg.ConfigError(
+            f"arena.start_pose = 'random': robot {r} of replica {int(rows['replica'][a])} (n = {program.n}, "
+            f"bias = {rows['bias'][a]}, robot.count = {program.robots}) found no start pose clear of the obstacles "
+            f"and of the robots placed before it in {swarm.POSE_TRIES} tries; use fewer robots "
+            f"(this arena fits {cfg.robots_that_fit(cell)}) or list the poses in arena.starts")
     return rows, params, life
 
 
@@ -232,9 +278,7 @@ class GridRun:
                                             share_rows(part))
             b = len(rows["replica"])
             rows = {k: v[:part.size] for k, v in rows.items()}
-            e = program.protocol.trials
-            hist = {"fitness": np.full((b, e), np.nan, np.float32), "accepted": np.zeros((b, e), bool),
-                    "q": np.full((b, e), -1, np.int32), "best_fitness": np.full((b, e), np.nan, np.float32)}
+            hist = empty_history(program, b)
             self.batches.append(Batch(program, arena, group, rows, shard(params, b), shard(life, b), hist, part))
         self.epoch = 0
         self._fns = {}
@@ -250,15 +294,16 @@ class GridRun:
         return max(b.trials for b in self.batches)
 
     def steps_per_epoch(self, epoch: int) -> int:
-        return sum(b.total * b.program.protocol.ticks for b in self.batches if epoch < b.trials)
+        return sum(b.total * b.program.robots * b.program.protocol.ticks for b in self.batches if epoch < b.trials)
 
     def chunk_fn(self, program: Program, epochs: int):
         """The jitted chunk of `epochs` epochs of a program, each device on its own rows."""
         key = (program, epochs)
         if key not in self._fns:
+            live = adaptation.live if program.robots == 1 else swarm.live
+
             def chunk(params, life):
-                return jax.vmap(lambda p, lf: adaptation.live(p, lf, program.protocol, epochs, program.bot))(params,
-                                                                                                              life)
+                return jax.vmap(lambda p, lf: live(p, lf, program.protocol, epochs, program.bot))(params, life)
 
             self._fns[key] = per_device(chunk, donate_argnums=(1,))
         return self._fns[key]
@@ -280,9 +325,10 @@ class GridRun:
                 eb = min(e, b.trials - self.epoch)
                 life, h = self.chunk_fn(b.program, eb)(b.params, b.life)
                 b.life = life
-                for k in HISTORY_FIELDS:
-                    b.history[k][:, self.epoch:self.epoch + eb] = np.asarray(getattr(h, k))[:b.held]
-                steps += eb * b.total * b.program.protocol.ticks
+                for k in b.history:
+                    x = np.asarray(getattr(h, k))[:b.held]
+                    b.history[k][..., self.epoch:self.epoch + eb] = np.moveaxis(x, 1, -1)  # [rows, (M,) epochs]
+                steps += eb * b.total * b.program.robots * b.program.protocol.ticks
             self.epoch += e
             yield self.epoch, steps, time.perf_counter() - t0
 
@@ -331,32 +377,58 @@ class GridRun:
             b.share = Share(1, 0, total)
 
     def table(self) -> dict[str, np.ndarray]:
-        """Per-replica columns over all programs, in batch order: n, bias, encoding,
-        replica, cell, trials, one column per other swept field (its dotted name), and the
-        history [R, max trials] (padded with nan / -1 past a cell's own trial count)."""
+        """Per-robot columns over all programs, in batch order (a program's arenas in
+        order, the robots of an arena fastest): n, bias, encoding, replica, cell, trials,
+        one column per other swept field (its dotted name), [robot], and the history
+        [R, max trials] (padded with nan / -1 past a cell's own trial count), [the arena
+        measures of the robot's arena], program. With several robots per arena in any
+        program, a `robot` column (the robot's index in its arena; 0 for one robot) and
+        the arena measures `contacts` and `clearance` (-1 and nan for one robot)."""
         e_max = self.trials
+        several = any(b.program.robots > 1 for b in self.batches)
         axes = [k for k in self.exp.axes if k not in cfg.KEY_FIELDS]
-        cols: dict[str, list] = {k: [] for k in ("n", "bias", "encoding", "replica", "cell", "trials", *axes)}
-        hist: dict[str, list] = {k: [] for k in HISTORY_FIELDS}
-        fill = {"fitness": np.nan, "accepted": False, "q": -1, "best_fitness": np.nan}
-        for b in self.batches:
+        names = ("n", "bias", "encoding", "replica", "cell", "trials", *axes) + (("robot",) if several else ())
+        fields = HISTORY_FIELDS + (ARENA_FIELDS if several else ())
+        cols: dict[str, list] = {k: [] for k in names}
+        hist: dict[str, list] = {k: [] for k in fields}
+        program = []
+        for p, b in enumerate(self.batches):
             r = b.rows
+            m = b.program.robots
+            each = lambda v, m=m: np.repeat(np.asarray(v)[:b.size], m, axis=0)  # noqa: E731 - one per robot
             cells = [self.cells[i] for i in r["cell"]]
-            cols["n"].append(np.full(b.size, b.program.n))
-            cols["bias"].append(r["bias"])
-            cols["encoding"].append(np.asarray(ENCODINGS)[r["encoding"]])
-            cols["replica"].append(r["replica"])
-            cols["cell"].append(r["cell"])
-            cols["trials"].append(np.full(b.size, b.trials))
+            cols["n"].append(np.full(b.size * m, b.program.n))
+            cols["bias"].append(each(r["bias"]))
+            cols["encoding"].append(each(np.asarray(ENCODINGS)[r["encoding"]]))
+            cols["replica"].append(each(r["replica"]))
+            cols["cell"].append(each(r["cell"]))
+            cols["trials"].append(np.full(b.size * m, b.trials))
             for a in axes:
-                cols[a].append(np.asarray([c[a] for c in cells]))
-            for k in HISTORY_FIELDS:
-                h = b.history[k][:b.size]
-                pad = np.full((b.size, e_max - h.shape[1]), fill[k], h.dtype)
+                cols[a].append(each([c[a] for c in cells]))
+            if several:
+                cols["robot"].append(np.tile(np.arange(m), b.size))
+            for k in fields:
+                if k in b.history:
+                    h = b.history[k][:b.size]
+                    h = h.reshape(b.size * m, h.shape[-1]) if k in HISTORY_FIELDS else np.repeat(h, m, axis=0)
+                else:  # an arena measure of a one-robot program
+                    h = np.full((b.size, b.trials), FILL[k], DTYPES[k])
+                pad = np.full((len(h), e_max - h.shape[1]), FILL[k], h.dtype)
                 hist[k].append(np.concatenate([h, pad], axis=1))
+            program.append(np.full(b.size * m, p))
         out = {k: np.concatenate(v) for k, v in cols.items()}
         out.update({k: np.concatenate(v) for k, v in hist.items()})
+        out["program"] = np.concatenate(program)
         return out
+
+
+def empty_history(program: Program, rows: int) -> dict[str, np.ndarray]:
+    """A batch's history before any trial: per robot [rows, trials] (one robot per arena)
+    or [rows, M, trials], and for M > 1 the arena measures [rows, trials]."""
+    e, m = program.protocol.trials, program.robots
+    shape = (rows, e) if m == 1 else (rows, m, e)
+    fields = HISTORY_FIELDS + (ARENA_FIELDS if m > 1 else ())
+    return {k: np.full(shape if k in HISTORY_FIELDS else (rows, e), FILL[k], DTYPES[k]) for k in fields}
 
 
 def run_grid(exp: cfg.Experiment, chunk_epochs: int | None = None, mechanism=None) -> GridRun:

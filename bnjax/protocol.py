@@ -37,6 +37,10 @@ class Protocol:
       physics: the robot's body, "rule" (MODEL.md's velocity rule) or "dynamics2d"
         (ARGoS's contact solver); `adaptation.init_life` makes the matching
         `robot.State` / `robot.SolverState`, which the tick follows.
+      robots: M, robots per arena; M > 1 runs `bnjax.swarm` and needs physics
+        "dynamics2d" (the velocity rule does not model robots pushing robots).
+      starts: M > 1 with start_pose "fixed": the robots' start poses ((x, y, heading)
+        per robot, m, m, rad).
     """
 
     trials: int = 120
@@ -49,6 +53,8 @@ class Protocol:
     start_pose: str = "fixed"
     start: tuple = START_POSE
     physics: str = "rule"
+    robots: int = 1
+    starts: tuple = ()
 
     def __post_init__(self):
         for name, value, allowed in (("initial_coupling", self.initial_coupling, INITIAL_COUPLINGS),
@@ -60,6 +66,14 @@ class Protocol:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} = {v!r}: must be an integer >= 1")
+        if isinstance(self.robots, bool) or not isinstance(self.robots, int) or self.robots < 1:
+            raise ValueError(f"robots = {self.robots!r}: must be an integer >= 1")
+        if self.robots > 1 and self.physics != "dynamics2d":
+            raise ValueError(f"robots = {self.robots} needs physics = 'dynamics2d' (the velocity rule does not "
+                             f"model robots pushing robots; MODEL.md, 'Several robots'), not {self.physics!r}")
+        if self.robots > 1 and self.start_pose == "fixed" and len(self.starts) != self.robots:
+            raise ValueError(f"robots = {self.robots} with start_pose 'fixed' needs {self.robots} start poses "
+                             f"in starts, got {len(self.starts)}")
 
     def replace(self, **kw) -> Protocol:
         return dataclasses.replace(self, **kw)

@@ -160,6 +160,13 @@ class ReferenceRobot:
     def step(self, noise=None):
         """One tick; noise: float[S] added to the readings (None: noise-free).
         Returns dict(pos, heading, readings, bits, wheels, fitness)."""
+        self.control()
+        self.physics()
+        return self.sense(noise)
+
+    def control(self):
+        """The tick's control step: overwrite with the previous bits (in sensor order: the
+        highest wins), synchronous update, new command (none in a life's first tick)."""
         if self.primed:
             for s, node in enumerate(self.coupling):  # in sensor order: the highest wins
                 self.nodes[node] = self.bits[s]
@@ -170,7 +177,9 @@ class ReferenceRobot:
             self.nodes = new
             out = [self.nodes[self.outputs[0]], self.nodes[self.outputs[1]]]
             self.wheels = [int(o == 0) if self.dual else int(o == 1) for o in out]
-        self.physics()
+
+    def sense(self, noise=None):
+        """The readings at the pose after physics, the bits, the tick's fitness term."""
         r = self.readings()
         if noise is not None:
             r = np.clip(r + noise, 0.0, 1.0)

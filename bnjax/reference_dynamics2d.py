@@ -451,6 +451,48 @@ class ReferenceWorld:
         return np.array(out)
 
 
+# --------------------------------------------------------------------------- several robots, closed loop
+class ReferenceSwarm:
+    """M BN-controlled robots in one arena on one float64 `ReferenceWorld`: the oracle of
+    `bnjax.swarm` (MODEL.md, "Several robots"). Each robot is a `bnjax.reference.
+    ReferenceRobot` (MODEL.md's network, sensing and fitness); a tick is, in order:
+      1. every robot's control step (`ReferenceRobot.control`);
+      2. one solver tick of the world with every robot's command;
+      3. every robot's readings at the new poses, its rays seeing the arena's obstacles
+         and every other robot's base (radius R) and gripper sensor circle (radius 0.01,
+         `ReferenceWorld.gripper_centres`), never its own; then its bits and fitness.
+
+    Args:
+      robots: the M `ReferenceRobot`s (their poses are the start poses; their `circles`
+        the arena's cylinders).
+      boxes: float[nb, 4] rows (lo_x, lo_y, hi_x, hi_y), as `ReferenceRobot` takes them.
+    """
+
+    def __init__(self, robots, boxes, circles=(), bot: FootBot = FOOTBOT, sol: Dynamics2D = DYNAMICS2D):
+        self.robots = list(robots)
+        self.arena_circles = np.asarray(circles, float).reshape(-1, 3)
+        self.world = ReferenceWorld([(r.x, r.y, r.h) for r in self.robots], boxes, circles, bot, sol)
+        self.grip_radius = f32(sol.gripper_radius)
+
+    def step(self, noise=None):
+        """One tick of every robot; noise: float[M, S] or None. Returns a list of M dicts
+        (`ReferenceRobot.sense`'s)."""
+        for r in self.robots:
+            r.control()
+        self.world.tick([r.wheels for r in self.robots])
+        poses, grips = self.world.poses(), self.world.gripper_centres()
+        radius = self.world.radius
+        for r, (x, y, h) in zip(self.robots, poses):
+            r.x, r.y, r.h = float(x), float(y), float(h)
+        out = []
+        for i, r in enumerate(self.robots):
+            others = [(poses[j][0], poses[j][1], radius) for j in range(len(self.robots)) if j != i]
+            others += [(grips[j][0], grips[j][1], self.grip_radius) for j in range(len(self.robots)) if j != i]
+            r.circles = np.concatenate([self.arena_circles, np.asarray(others, float).reshape(-1, 3)])
+            out.append(r.sense(None if noise is None else noise[i]))
+        return out
+
+
 # --------------------------------------------------------------------------- test drives
 #: The commands of `scripted_run`: drive, one wheel (left or right ON), turn in place
 #: (one wheel backwards), stop.

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.stats import mannwhitneyu
 
 from bnjax import config as cfg
-from bnjax import robot, rundir, viz
+from bnjax import robot, rundir, swarm, viz
 
 ALPHA = 0.05
 GOOD = 0.7
@@ -86,14 +86,27 @@ def mask(hist, facet: dict, encoding, bias) -> np.ndarray:
     return rundir.cell_mask(hist, facet["network.n"], encoding, bias, extra)
 
 
+def samples(hist, best, rows: np.ndarray) -> np.ndarray:
+    """The statistical units of a cell's rows: one value per replica. One robot per arena:
+    the rows' values themselves; several: each arena's mean over its robots (robots that
+    share an arena are not independent samples)."""
+    if "robot" not in hist:
+        return best[rows]
+    idx = np.flatnonzero(rows)
+    keys = hist["program"][idx] * (1 << 40) + hist["replica"][idx]
+    order, inverse = np.unique(keys, return_inverse=True)
+    return np.bincount(inverse, weights=best[idx], minlength=len(order)) / np.bincount(inverse, minlength=len(order))
+
+
 def statistics(exp, hist):
-    """(summary rows, test rows): per cell statistics and pairwise rank-sum tests."""
+    """(summary rows, test rows): per cell statistics and pairwise rank-sum tests (the
+    unit is a replica: with several robots per arena, its robots' mean; `samples`)."""
     best = best_performance(hist)
     summary, tests = [], []
     for fc, enc in itertools.product(facets(exp), _encodings(exp)):
         groups = {}
         for b in _biases(exp):
-            x = best[mask(hist, fc, enc, b)]
+            x = samples(hist, best, mask(hist, fc, enc, b))
             groups[b] = x
             if not len(x):
                 continue
@@ -128,7 +141,10 @@ def _markdown(exp, meta, summary, tests, done) -> str:
              f"`{exp['protocol.acceptance']}`, arena `{exp['arena.layout']}` ({len(exp['arena.boxes'])} extra boxes, "
              f"{len(exp['arena.cylinders'])} cylinders), {done}/{exp.trials} trials, replicas per cell: "
              f"{len(exp.replica_indices())}. Swept: {axes}. Status: {meta.get('status')}. "
-             "Best performance = best trial fitness of a replica's life.", ""]
+             "Best performance = best trial fitness of a replica's life." + (
+                 " Several robots per arena: a replica is an arena, its value its robots' mean best performance "
+                 "(robots of one arena are not independent samples)." if any(c["robot.count"] > 1 for c in exp.cells())
+                 else ""), ""]
     keys = [short(k) for k in facet_fields(exp)]
     lines += ["| " + " | ".join(keys) + " | encoding | bias | replicas | median | Q1 | Q3 | fraction > 0.7 |",
               "|---" * (len(keys) + 7) + "|"]
@@ -181,7 +197,7 @@ def boxplots(exp, hist, out: Path) -> list[Path]:
     for enc in _encodings(exp):
         fig, axes = _panels(len(fcs), 4.2, 3.6)
         for ax, fc in zip(axes, fcs):
-            data = [best[mask(hist, fc, enc, b)] for b in _biases(exp)]
+            data = [samples(hist, best, mask(hist, fc, enc, b)) for b in _biases(exp)]
             ax.boxplot(data, tick_labels=[str(b) for b in _biases(exp)])
             ax.axhline(GOOD, color="0.7", lw=0.8, ls="--")
             ax.set_xlabel("bias b")
@@ -214,7 +230,13 @@ def best_so_far(exp, hist, out: Path) -> list[Path]:
 
 
 def _replay(run_dir, exp, hist, row, which):
+    """(fitness, recorded trajectory, epoch, arena) of an exact replay. Several robots per
+    arena: the row's whole arena (its best trial: the highest mean fitness of its robots),
+    fitness its robots' mean, the trajectory `swarm.Tick` [T, M, ...]."""
     params, st, ticks, ep = rundir.replay_start(run_dir, exp, hist, row, which)
+    if isinstance(st, swarm.SwarmState):
+        _, f, _, rec = swarm.rollout(params, st, ticks, record=True)
+        return float(np.mean(f)), jax.tree.map(np.asarray, rec), ep, swarm.arena_of(params)
     _, f, rec = robot.rollout(params, st, ticks, record=True)
     return float(f), jax.tree.map(np.asarray, rec), ep, params.arena
 
@@ -240,8 +262,9 @@ def trajectories(run_dir: Path, exp, hist, out: Path, gif: bool = True) -> list[
                 f, rec, ep, arena = _replay(run_dir, exp, hist, int(row), "best")
                 viz.plot_trajectory(axes[i, j], arena, rec.pos,
                                     f"b={b} {label} replica\nbest trial {ep + 1}: f={f:.2f}")
+        arenas = " (its arena's best trial, all robots)" if "robot" in hist else ""
         fig.suptitle(f"{exp.name}: {facet_title(fc)}, {enc}: best trial of the best (top) and a median (bottom) "
-                     "replica, replayed exactly", fontsize=8)
+                     f"replica{arenas}, replayed exactly", fontsize=8)
         name = facet_name(fc)
         paths.append(_save(fig, out / f"trajectories_{name}_{enc}.png", dpi=100))
         if gif and best_overall is not None:

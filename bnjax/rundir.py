@@ -5,14 +5,19 @@ Layout of a run directory:
   config.toml      the validated experiment, every field written out
   metadata.json    fingerprint, versions, device, times, robot-steps, status
   checkpoints/     orbax checkpoints (step = epochs done), each holding its fingerprint
-  results.csv      one row per replica: n, bias, encoding, [other swept fields], replica,
-                   trials_done, best_fitness, accepted_count, first/last trial fitness,
-                   mean fitness of the last 10 trials
-  history.npz      per replica: n, bias, encoding, replica, cell, program, trials, the
-                   other swept fields; fitness, accepted, q, best_fitness [R, trials];
-                   epochs_done
+  results.csv      one row per robot: n, bias, encoding, [other swept fields], replica,
+                   [robot], trials_done, best_fitness, accepted_count, first/last trial
+                   fitness, mean fitness of the last 10 trials, [its arena's robot-robot
+                   contacts per trial and mean clearance over the last 10 trials]
+  history.npz      per robot: n, bias, encoding, replica, cell, program, trials, the
+                   other swept fields, [robot]; fitness, accepted, q, best_fitness
+                   [R, trials], [contacts, clearance [R, trials]]; epochs_done
   final.npz        per program p: the current and best genomes, and the start state and
-                   genome of the last trial and of the best trial (exact replays)
+                   genome of the last trial and of the best trial (exact replays); with
+                   several robots per arena, per arena: the robots' genomes [A, M, ...],
+                   and the arena's best trial (highest mean fitness of its robots)
+The bracketed columns appear only when some program has several robots per arena
+(`robot.count` > 1); one robot per arena writes exactly the files it always did.
 
 `metadata.json` says "finished" only once results.csv, history.npz and final.npz are
 written. A killed run has config, metadata and checkpoints: `bnjax resume` continues it,
@@ -246,19 +251,26 @@ def write_results(out: Path, grid_run) -> None:
 
     exp = grid_run.exp
     t = grid_run.table()
-    t["program"] = np.concatenate([np.full(b.size, i) for i, b in enumerate(grid_run.batches)])
     done = np.minimum(grid_run.epoch, t["trials"])
     extra = [k for k in exp.axes if k not in cfg.KEY_FIELDS]
+    several = "robot" in t  # several robots per arena: the robot's index, and its arena's measures
     lines = []
-    header = ["n", "bias", "encoding", *extra, "replica", "trials_done", "best_fitness", "accepted_count",
-              "first_trial_fitness", "last_trial_fitness", "mean_fitness_last10"]
+    header = ["n", "bias", "encoding", *extra, "replica", *(["robot"] if several else []), "trials_done",
+              "best_fitness", "accepted_count", "first_trial_fitness", "last_trial_fitness", "mean_fitness_last10"]
+    if several:
+        header += ["contacts_last10", "clearance_last10"]
     for i in range(len(t["n"])):
         d = int(done[i])
         fit = t["fitness"][i, :d]
-        lines.append([t["n"][i], t["bias"][i], t["encoding"][i], *[t[k][i] for k in extra], t["replica"][i], d,
-                      f"{t['best_fitness'][i, d - 1]:.6g}" if d else "", int(t["accepted"][i, :d].sum()),
-                      f"{fit[0]:.6g}" if d else "", f"{fit[-1]:.6g}" if d else "",
-                      f"{fit[-10:].mean():.6g}" if d else ""])
+        line = [t["n"][i], t["bias"][i], t["encoding"][i], *[t[k][i] for k in extra], t["replica"][i],
+                *([t["robot"][i]] if several else []), d,
+                f"{t['best_fitness'][i, d - 1]:.6g}" if d else "", int(t["accepted"][i, :d].sum()),
+                f"{fit[0]:.6g}" if d else "", f"{fit[-1]:.6g}" if d else "",
+                f"{fit[-10:].mean():.6g}" if d else ""]
+        if several:  # mean robot-robot contacts (pair-ticks) per trial and mean clearance (m), last 10 trials
+            c, g = t["contacts"][i, :d][-10:], t["clearance"][i, :d][-10:]
+            line += [f"{c.mean():.6g}" if d and c.min() >= 0 else "", f"{g.mean():.6g}" if d and np.isfinite(g).all() else ""]
+        lines.append(line)
     import io
 
     buf = io.StringIO()
@@ -300,7 +312,6 @@ def load(out: str | Path) -> tuple[cfg.Experiment, dict, dict]:
     if run.grid.epoch == 0:
         raise RunDirError(f"{out}: the run has not finished its first chunk yet (no checkpoint); nothing to report")
     t = run.grid.table()
-    t["program"] = np.concatenate([np.full(b.size, i) for i, b in enumerate(run.grid.batches)])
     return exp, {"epochs_done": np.int64(run.grid.epoch), **t}, meta
 
 
@@ -316,7 +327,10 @@ def replay_start(out: str | Path, exp: cfg.Experiment, hist: dict, row: int, whi
     """(params, state, ticks, epoch) to replay one trial of history row `row` exactly:
     `which` = "best" (the trial that scored the replica's best fitness), "last" (the most
     recent trial) or "first" (the life's first trial). params are the trial's own (its
-    genome applied, in the run's own arena, fields and mechanism)."""
+    genome applied, in the run's own arena, fields and mechanism). With several robots
+    per arena the row's whole arena is replayed (`swarm.rollout`): params of its M
+    robots, its `swarm.SwarmState`, and "best" is the arena's best trial (the highest
+    mean trial fitness of its robots)."""
     import jax
     import jax.numpy as jnp
 
@@ -334,9 +348,15 @@ def replay_start(out: str | Path, exp: cfg.Experiment, hist: dict, row: int, whi
     _, params, life = grid.make_batch(sub, [cell], [cell_id], program, arena)
     params = jax.tree.map(lambda x: x[0], params)
     life = jax.tree.map(lambda x: x[0], life)
-    i = int(row - np.flatnonzero(hist["program"] == p)[0])
+    i = int(row - np.flatnonzero(hist["program"] == p)[0]) // program.robots  # the row's arena
+    if program.robots > 1:
+        from bnjax import swarm
+
+        apply = swarm.trial_params
+    else:
+        apply = adaptation.trial_params
     if which == "first":
-        return adaptation.trial_params(params, life.candidate, program.protocol), life.sim, program.protocol.ticks, 0
+        return apply(params, life.candidate, program.protocol), life.sim, program.protocol.ticks, 0
     prefix = "top" if which == "best" else "last"
     with np.load(Path(out) / "final.npz") as f:
         def fill(field, like):
@@ -347,4 +367,4 @@ def replay_start(out: str | Path, exp: cfg.Experiment, hist: dict, row: int, whi
         start = fill(f"{prefix}_start", life.sim)
         genome = fill(f"{prefix}_candidate", life.candidate)
         epoch = int(f[f"p{p}/top_epoch"][i]) if which == "best" else int(hist["epochs_done"]) - 1
-    return adaptation.trial_params(params, genome, program.protocol), start, program.protocol.ticks, epoch
+    return apply(params, genome, program.protocol), start, program.protocol.ticks, epoch

@@ -1,0 +1,488 @@
+"""Several robots in one arena (`robot.count` > 1, `bnjax.swarm`): the closed loop against
+the float64 oracle (`reference_dynamics2d.ReferenceSwarm`), sensing of other robots,
+robot order, overlaps, per-robot adaptation, and the experiment through the grid, the
+CLI (kill -9 and resume), replays and the report; bad input."""
+
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bnjax import config as cfg
+from bnjax import grid, reference, robot, rundir, swarm
+from bnjax import network as bn
+from bnjax.arena import paper_arena
+from bnjax.constants import FOOTBOT
+from bnjax.reference import ReferenceRobot
+from bnjax.reference_dynamics2d import ReferenceSwarm
+
+ARENA = paper_arena()
+BOXES = reference.paper_boxes()
+R = FOOTBOT.radius
+TICKS = 2000
+#: Start poses of the closed-loop cases: robots 0 and 1 face each other on the west side.
+POSES = [(-1.25, 0.0, -math.pi / 2), (-1.25, -0.6, math.pi / 2), (-0.9, 1.0, 0.0), (0.9, -1.0, math.pi),
+         (1.2, 0.9, -math.pi / 2), (0.0, 1.2, math.pi), (0.0, -1.2, 0.0), (1.2, -0.3, math.pi / 2)]
+
+
+def _nets(m, seed, bias=0.21):
+    nets = [bn.random_network(k, 100, bias) for k in jax.random.split(jax.random.key(1000 + seed), m)]
+    coups = [np.asarray(jax.random.choice(jax.random.fold_in(jax.random.key(seed), i), 98, (24,), replace=False))
+             for i in range(m)]
+    return nets, coups
+
+
+def _params(nets, coups, noise=0.0, dual=False):
+    return jax.tree.map(lambda *x: jnp.stack(x), *[robot.make_params(n, ARENA, c, dual=dual, noise=noise)
+                                                    for n, c in zip(nets, coups)])
+
+
+def _state(poses, seed=0):
+    return swarm.init_state(jax.random.key_data(jax.random.split(jax.random.key(seed), len(poses))), 100, poses, ARENA)
+
+
+def _closed_loop(m, seed):
+    nets, coups = _nets(m, seed)
+    _, _, _, rec = swarm.rollout(_params(nets, coups), _state(POSES[:m]), TICKS, record=True)
+    rec = jax.tree.map(np.asarray, rec)
+    refs = [ReferenceRobot(np.asarray(n.inputs), n.truth_tables(), np.asarray(n.outputs), BOXES, (), c, pose=p)
+            for n, c, p in zip(nets, coups, POSES[:m])]
+    oracle = ReferenceSwarm(refs, BOXES)
+    out = [oracle.step() for _ in range(TICKS)]
+    want = {k: np.array([[o[k] for o in row] for row in out]) for k in ("bits", "wheels", "pos", "fitness")}
+    return rec, want
+
+
+def _seen_robots(pos, heading):
+    """Ticks at which some ray of some robot enters another robot's base within the ray
+    length (float64, from the recorded poses)."""
+    t_count = 0
+    angles = np.asarray(FOOTBOT.sensor_angles(), np.float64)
+    for t in range(len(pos)):
+        p, h = pos[t].astype(np.float64), heading[t].astype(np.float64)
+        seen = False
+        for i in range(len(p)):
+            d = np.stack([np.cos(h[i] + angles), np.sin(h[i] + angles)], 1)
+            o = p[i] + R * d
+            for j in range(len(p)):
+                if j == i:
+                    continue
+                oc = o - p[j]
+                b = (d * oc).sum(1)
+                disc = b * b - ((oc * oc).sum(1) - R * R)
+                t0 = -b - np.sqrt(np.maximum(disc, 0))
+                seen |= bool(((disc >= 0) & (t0 >= 0) & (t0 <= FOOTBOT.ray_length)).any())
+        t_count += seen
+    return t_count
+
+
+@pytest.mark.parametrize("m, seed, bound", [
+    (2, 0, 1e-6),  # robots 0 and 1 meet head-on and push (100 contact ticks)
+    (4, 1, 1e-6),  # 241 contact ticks
+    (8, 3, 1e-6),  # 260 contact ticks among eight robots
+    (8, 1, 1e-5),  # a long jam: 1895 ticks in contact, several robots against the box (see below)
+])
+def test_closed_loop_matches_the_oracle(m, seed, bound):
+    """2000 ticks, noise off, M robots whose networks steer them into each other: the same
+    sensor and wheel bits for every robot at every tick, positions within 1e-6 m. The jam
+    (8 robots, seed 1: robots pushing each other against the central box for most of the
+    run) keeps identical bits but drifts to 6.2e-6 m: two saturated drives pushing against
+    each other balance at any velocity between their targets (dynamics2d's module doc), a
+    neutral mode in which the float32 kernel's round-off persists as a velocity error."""
+    rec, want = _closed_loop(m, seed)
+    np.testing.assert_array_equal(rec.bits, want["bits"])
+    np.testing.assert_array_equal(rec.wheels, want["wheels"])
+    err = np.abs(rec.pos.astype(np.float64) - want["pos"]).max()
+    assert err < bound, err
+    np.testing.assert_allclose(rec.fitness, want["fitness"], atol=1e-4)
+    assert rec.contacts.sum() >= 100  # robot-robot contacts happened
+    assert _seen_robots(rec.pos[::10], rec.heading[::10]) >= 10  # and robots saw each other
+
+
+@pytest.fixture(scope="module")
+def one_robot():
+    nets, coups = _nets(1, 4)
+    p1 = robot.make_params(nets[0], ARENA, coups[0], noise=0.01)
+    s1 = robot.init_state(jax.random.key(7), 100, physics="dynamics2d", arena=ARENA)
+    return p1, s1
+
+
+def test_one_robot_swarm_is_the_single_robot_solver_bit_for_bit(one_robot):
+    """A swarm of one robot is `robot`'s dynamics2d robot: same positions, bits, fitness."""
+    p1, s1 = one_robot
+    end1, f1, rec1 = robot.rollout(p1, s1, 400, record=True)
+    pm = jax.tree.map(lambda x: x[None], p1)
+    sm = swarm.init_state(s1.key[None], 100, [robot.START_POSE], ARENA)
+    end2, f2, meas, rec2 = swarm.rollout(pm, sm, 400, record=True)
+    for a, b in ((rec1.pos, rec2.pos[:, 0]), (rec1.bits, rec2.bits[:, 0]), (rec1.readings, rec2.readings[:, 0]),
+                 (rec1.fitness, rec2.fitness[:, 0]), (end1.world.pos, end2.world.pos), (end1.nodes, end2.robots.nodes[0])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(f1) == float(f2[0]) and int(meas[0]) == 0
+
+
+def test_fast_path_equals_recorded_loop():
+    nets, coups = _nets(3, 1)
+    p, s = _params(nets, coups, noise=0.01), _state(POSES[:3], 3)
+    a = swarm.rollout(p, s, 300, record=True)
+    b = swarm.rollout(p, s, 300)
+    for x, y in zip(jax.tree.leaves(a[:3]), jax.tree.leaves(b[:3])):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert int(a[2][0]) == int(a[3].contacts.sum())
+
+
+def _world(poses):
+    return swarm.init_state(jnp.zeros((len(poses), 2), jnp.uint32), 100, poses, ARENA).world
+
+
+def test_a_robot_sees_another_robots_base_at_the_analytic_distance():
+    """Robot 1 straight ahead of robot 0 along sensor 0's ray: the reading is the hit on a
+    circle of radius R, a / (d + b); robot 1, facing robot 0, sees it too; a robot far
+    from the others reads exactly what it reads alone (it never sees its own circles)."""
+    from bnjax import dynamics2d
+
+    a0 = FOOTBOT.sensor_angles()[0]
+    gap = 0.05
+    d = np.array([math.cos(a0), math.sin(a0)])
+    o = np.array([0.0, 0.9]) + R * d
+    c = o + (gap + R) * d  # the other base's centre on the ray, `gap` beyond the ray start
+    w = _world([(0.0, 0.9, 0.0), (c[0], c[1], math.pi), (-1.0, -1.0, 0.3)])
+    near = jax.vmap(lambda p: ARENA.nearby(p, robot.solver_reach()))(w.pos)
+    r = np.asarray(swarm.readings(w, near))
+    assert r[0, 0] == pytest.approx(FOOTBOT.reading_a / (gap + FOOTBOT.reading_b), rel=1e-5)
+    alone = np.asarray(jax.vmap(lambda p, h, a: robot.sensing.readings(p, h, a))(w.pos, w.angle, near))
+    assert alone[0, 0] == 0.0 and alone[1].max() == 0.0 and r[1].max() > 0.1
+    np.testing.assert_array_equal(r[2], alone[2])
+    cs, rad = dynamics2d.ray_circles(w)
+    t_own = np.asarray(swarm.robot_hits(w.pos[1], w.angle[1], cs, rad, own=1))
+    t_all = np.asarray(jax.vmap(lambda c_, r_: robot.sensing.ray_circle(
+        w.pos[1] + R * robot.sensing.ray_directions(w.angle[1]), robot.sensing.ray_directions(w.angle[1]), c_, r_),
+        in_axes=(0, 0))(cs[1], rad))  # robot 1's rays on its own two circles
+    assert np.isinf(t_all).all() or np.isfinite(t_own).any()
+
+
+def test_gripper_circle_is_seen_and_a_ray_starting_inside_sees_nothing():
+    """A ray that passes the other robot's base but meets its gripper circle (radius
+    0.01 on its front rim) reads that hit; the same geometry with the other robot turned
+    away reads nothing. A ray that starts inside another robot does not see it."""
+    from bnjax import dynamics2d
+
+    a0 = FOOTBOT.sensor_angles()[0]
+    d = np.array([math.cos(a0), math.sin(a0)])
+    n = np.array([-d[1], d[0]])
+    o = np.array([0.0, 0.9]) + R * d
+    g = o + 0.06 * d  # the gripper circle's centre on the ray, 6 cm ahead
+    # a base of radius R whose front rim point is g and that faces along -n (perpendicular)
+    centre = g + R * n
+    w = _world([(0.0, 0.9, 0.0), (centre[0], centre[1], math.atan2(-n[1], -n[0]))])
+    cs, rad = dynamics2d.ray_circles(w)
+    t = float(swarm.robot_hits(w.pos[0], w.angle[0], cs, rad, own=0)[0])
+    base_t = float(robot.sensing.ray_circle(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), cs[1, 0],
+                                            rad[0]))
+    assert t == pytest.approx(0.06 - 0.01, abs=1e-5) and t < base_t  # the gripper circle, before the base
+    inside = swarm.robot_hits(w.pos[0], w.angle[0], jnp.asarray([[o, o]], jnp.float32)[:, :, :] * 1.0,
+                              rad, own=5)
+    assert np.isinf(np.asarray(inside)[0])
+
+
+# --------------------------------------------------------------------------- properties
+PERM_TICKS = 25
+
+
+@pytest.fixture(scope="module")
+def perm_roll():
+    return jax.jit(lambda p, s: swarm._rollout(p, s, PERM_TICKS, True)[3])
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 10_000), perm=st.permutations([0, 1, 2]))
+def test_listing_order_permutes_results_exactly_while_robots_do_not_touch(perm_roll, seed, perm):
+    """Three robots at least 0.8 m apart (they cannot touch within 2.5 s, but may see each
+    other): listing them in another order permutes every recorded number exactly."""
+    rng = np.random.default_rng(seed)
+    poses = []
+    while len(poses) < 3:
+        x, y = rng.uniform(-1.3, 1.3, 2)
+        if cfg.free_clearance(x, y, [tuple(b) for b in _paper_boxes_c()], [])[0] > R + 0.01 and all(
+                math.hypot(x - p[0], y - p[1]) > 0.8 for p in poses):
+            poses.append((x, y, rng.uniform(-math.pi, math.pi)))
+    nets, coups = _nets(3, seed % 7, bias=0.5)
+    p, s = _params(nets, coups, noise=0.01), _state(poses, seed)
+    rec = perm_roll(p, s)
+    idx = np.asarray(perm)
+    rp = perm_roll(jax.tree.map(lambda x: x[idx], p), swarm.init_state(s.robots.key[idx], 100, [poses[i] for i in idx],
+                                                                    ARENA))
+    assert int(np.asarray(rec.contacts).sum()) == 0
+    for name in ("pos", "heading", "readings", "bits", "wheels", "fitness"):
+        np.testing.assert_array_equal(np.asarray(getattr(rec, name))[:, idx], np.asarray(getattr(rp, name)), name)
+
+
+def _paper_boxes_c():
+    boxes, _ = cfg.arena_obstacles(cfg.from_dict({"experiment": {"preset": "paper"}}).cells()[0])
+    return boxes
+
+
+@pytest.fixture(scope="module")
+def crowd_roll():
+    return jax.jit(lambda p, s: swarm._rollout(p, s, 300, True)[3])
+
+
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 10_000), bias=st.sampled_from([0.21, 0.5, 0.79]))
+def test_no_robot_ends_a_tick_overlapping_more_than_the_solver_does(crowd_roll, seed, bias):
+    """Six robots at random start poses, random networks, 300 ticks: no base ends a tick
+    overlapping a box or another base by more than 1 mm (the solver has no position
+    correction: a contact keeps the sub-millimetre overlap of the substep it began in)."""
+    keys = jax.random.split(jax.random.key(seed), 6)
+    poses, placed = swarm.random_poses(keys, ARENA)
+    assert bool(placed.all())
+    nets = [bn.random_network(k, 100, bias) for k in jax.random.split(jax.random.fold_in(jax.random.key(seed), 1), 6)]
+    coups = [np.arange(24) for _ in range(6)]
+    rec = crowd_roll(_params(nets, coups, noise=0.01), _state(np.asarray(poses, np.float64), seed))
+    pos = np.asarray(rec.pos, np.float64)  # [T, M, 2]
+    lo, hi = BOXES[:, :2], BOXES[:, 2:]
+    d_box = np.hypot(*(pos[:, :, None] - np.clip(pos[:, :, None], lo, hi)).transpose(3, 0, 1, 2))
+    assert (R - d_box).max() < 1e-3
+    gap = np.hypot(*(pos[:, :, None] - pos[:, None, :]).transpose(3, 0, 1, 2)) + np.eye(6) * 9
+    assert (2 * R - gap).max() < 1e-3
+
+
+def test_random_poses_keep_the_clearances_and_robot_0_draws_as_one_robot():
+    keys = jax.random.split(jax.random.key(11), 12)
+    poses, placed = swarm.random_poses(keys, ARENA)
+    p = np.asarray(poses, np.float64)
+    assert bool(placed.all())
+    for x, y, _ in p:
+        assert cfg.free_clearance(x, y, _paper_boxes_c(), [])[0] > R + 0.01 - 1e-6
+    dist = np.hypot(*(p[:, None, :2] - p[None, :, :2]).transpose(2, 0, 1)) + np.eye(12) * 9
+    assert dist.min() > 2 * R
+    from bnjax import adaptation
+
+    one = adaptation.random_pose(keys[0], ARENA)
+    np.testing.assert_array_equal(np.asarray(p[0], np.float32), np.asarray(jnp.stack(one), np.float32))
+
+
+# --------------------------------------------------------------------------- adaptation
+def test_each_robot_accepts_on_its_own_fitness_and_the_arena_keeps_its_best_trial():
+    from bnjax.protocol import Protocol
+
+    protocol = Protocol(trials=3, ticks=10, physics="dynamics2d", robots=3, starts=tuple(POSES[:3]))
+    nets, _ = _nets(3, 2)
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *nets)
+    keys = jax.random.split(jax.random.key(5), 3)
+    life, c0, placed = swarm.init_life(keys, stacked, ARENA, protocol, initial_best=0.2)
+    params = jax.vmap(lambda n, c: robot.Params(n, ARENA, c, False, 0.01, 1.0, 0.1, 0.05))(stacked, c0)
+    f = jnp.asarray([0.1, 0.3, 0.25], jnp.float32)
+    new, trial = swarm.decide(life, f, (jnp.int32(4), jnp.float32(0.5)), life.sim, params, protocol)
+    np.testing.assert_array_equal(np.asarray(trial.accepted), [False, True, True])
+    np.testing.assert_array_equal(np.asarray(new.robots.best_fitness), np.float32([0.2, 0.3, 0.25]))
+    # an accepted robot's best is its candidate; a rejected one keeps its best
+    np.testing.assert_array_equal(np.asarray(new.best["coupling"][1]), np.asarray(life.candidate["coupling"][1]))
+    np.testing.assert_array_equal(np.asarray(new.best["coupling"][0]), np.asarray(life.best["coupling"][0]))
+    # the arena's best trial: mean 0.2167 > mean initial best 0.2
+    assert float(new.top_fitness) == pytest.approx(float(jnp.mean(f))) and int(new.top_epoch) == 0
+    assert int(trial.contacts) == 4 and bool(placed.all())
+    # the robots' proposal keys are their own: the next candidates differ
+    assert not np.array_equal(np.asarray(new.candidate["coupling"][0]), np.asarray(new.candidate["coupling"][2]))
+
+
+# --------------------------------------------------------------------------- the experiment
+SWARM = """
+[experiment]
+name = "swarm"
+preset = "paper"
+seed = 3
+replicas = 2
+
+[network]
+n = 40
+bias = 0.5
+
+[robot]
+physics = "dynamics2d"
+count = [1, 3]
+network = "{network}"
+
+[arena]
+start_pose = "random"
+
+[protocol]
+trials = 8
+ticks = 60
+
+[run]
+chunk_epochs = 1
+"""
+
+
+def bnjax(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "bnjax.cli", *args], capture_output=True, text=True, **kw)
+
+
+def _arrays(run):
+    out = {}
+    for name in ("history.npz", "final.npz"):
+        with np.load(run / name) as f:
+            out.update({f"{name}:{k}": f[k] for k in f.files})
+    out["results.csv"] = (run / "results.csv").read_bytes()
+    return out
+
+
+@pytest.fixture(scope="module")
+def swarm_run(tmp_path_factory):
+    """The swept count = [1, 3] grid through `bnjax run`, uninterrupted."""
+    tmp = tmp_path_factory.mktemp("swarm")
+    c = tmp / "swarm.toml"
+    c.write_text(SWARM.format(network="own"))
+    r = bnjax("run", str(c), "--out", str(tmp / "full"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return tmp, c
+
+
+def test_several_robots_run_with_per_robot_results(swarm_run):
+    tmp, _ = swarm_run
+    exp, hist, meta = rundir.load(tmp / "full")
+    assert meta["robot_steps_total"] == 2 * 8 * 60 * (1 + 3)
+    assert list(hist["robot.count"]) == [1, 1] + [3] * 6 and list(hist["robot"]) == [0, 0] + [0, 1, 2] * 2
+    assert list(hist["replica"]) == [0, 1] + [0, 0, 0, 1, 1, 1]
+    assert (hist["contacts"][:2] == -1).all() and (hist["contacts"][2:] >= 0).all()
+    assert np.isfinite(hist["clearance"][2:]).all()
+    header = (tmp / "full" / "results.csv").read_text().splitlines()[0].split(",")
+    assert header[4:6] == ["replica", "robot"] and header[-2:] == ["contacts_last10", "clearance_last10"]
+    # each robot adapts on its own: the robots of an arena do not share accept decisions
+    acc = hist["accepted"][2:5]
+    assert not (acc == acc[0]).all()
+
+
+def test_one_robot_cells_equal_a_config_without_the_field(swarm_run, tmp_path):
+    """count = 1 of the swept grid is the plain one-robot dynamics2d experiment."""
+    tmp, _ = swarm_run
+    _, hist, _ = rundir.load(tmp / "full")
+    plain = cfg.from_dict({"experiment": {"name": "p", "preset": "paper", "seed": 3, "replicas": 2},
+                           "network": {"n": 40, "bias": 0.5}, "robot": {"physics": "dynamics2d"},
+                           "arena": {"start_pose": "random"}, "protocol": {"trials": 8, "ticks": 60}})
+    t = grid.run_grid(plain).table()
+    for k in grid.HISTORY_FIELDS:
+        np.testing.assert_array_equal(t[k], hist[k][:2], err_msg=k)
+
+
+def test_killed_run_resumes_bit_for_bit_and_report_draws_it(swarm_run):
+    tmp, c = swarm_run
+    run = tmp / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(c), "--out", str(run), "--no-progress"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        steps = [int(p.name) for p in (run / "checkpoints").glob("[0-9]*") if p.name.isdigit()] \
+            if (run / "checkpoints").exists() else []
+        if steps and max(steps) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (run / "history.npz").exists()
+    r = bnjax("resume", str(run), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    a, b = _arrays(tmp / "full"), _arrays(run)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    r = bnjax("report", str(run), "--out", str(tmp / "report"))
+    assert r.returncode == 0, r.stderr
+    for name in ("trajectories_n40_count3_direct.png", "life_n40_count3_direct.gif"):
+        assert (tmp / "report" / name).stat().st_size > 1000
+    stats = (tmp / "report" / "stats.md").read_text()
+    assert "| 40 | 3 | direct | 0.5 | 2 |" in stats and "a replica is an arena" in stats  # arenas are the units
+
+
+def test_replay_of_an_arenas_best_trial_is_exact(swarm_run):
+    tmp, _ = swarm_run
+    out = tmp / "full"
+    exp, hist, _ = rundir.load(out)
+    for row in (2, 6):
+        params, start, ticks, epoch = rundir.replay_start(out, exp, hist, row, "best")
+        assert isinstance(start, swarm.SwarmState) and start.count == 3
+        _, f, _, _ = swarm.rollout(params, start, ticks)
+        arena = (hist["replica"] == hist["replica"][row]) & (hist["robot.count"] == 3)
+        np.testing.assert_array_equal(np.asarray(f), hist["fitness"][arena, epoch])
+        assert float(np.mean(np.asarray(f))) == pytest.approx(hist["fitness"][arena].mean(axis=0).max(), rel=1e-6)
+
+
+def test_shared_network_clones_robot_0(tmp_path):
+    exp = cfg.load(_write(tmp_path, SWARM.format(network="shared").replace("count = [1, 3]", "count = 3")))
+    g = grid.GridRun(exp)
+    inputs = np.asarray(g.batches[0].params.network.inputs)  # [B, M, n, k]
+    assert (inputs == inputs[:, :1]).all()
+    own = grid.GridRun(cfg.load(_write(tmp_path, SWARM.format(network="own").replace("count = [1, 3]", "count = 3"))))
+    o = np.asarray(own.batches[0].params.network.inputs)
+    assert not (o == o[:, :1]).all()
+    np.testing.assert_array_equal(o[:, 0], inputs[:, 0])  # robot 0's network is the same either way
+    # robot r's key is fold_in(replica key, r)
+    key = grid.replica_keys(3, 40, [0.5], [0], [1])[0]
+    net = bn.random_network(jax.random.split(jax.random.fold_in(key, 2))[0], 40, 0.5)
+    np.testing.assert_array_equal(o[1, 2], np.asarray(net.inputs))
+
+
+def _write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_fingerprints_of_one_robot_configs_are_unchanged():
+    for name in ("authors", "paper"):
+        exp = cfg.load(f"configs/{name}.toml")
+        meta = __import__("json").loads(open(f"results/{name}/metadata.json").read())
+        assert exp.fingerprint() in (meta["fingerprint"], meta.get("fingerprint_v0"))
+
+
+# --------------------------------------------------------------------------- bad input
+BASE = {"experiment": {"preset": "paper"}, "robot": {"physics": "dynamics2d"}}
+
+
+def _err(**tables):
+    d = {k: dict(v) for k, v in BASE.items()}
+    for t, v in tables.items():
+        d.setdefault(t, {}).update(v)
+    with pytest.raises(cfg.ConfigError) as e:
+        cfg.from_dict(d)
+    return str(e.value)
+
+
+def test_bad_robot_counts_and_poses_are_refused_naming_the_field():
+    assert "robot.count = 0: must lie in [1, 256]" in _err(robot={"count": 0})
+    msg = _err(robot={"count": 300})
+    assert "robot.count = 300" in msg
+    msg = _err(robot={"count": 250}, arena={"starts": [[0.0, 0.0, 0.0]] * 250})
+    assert "robot.count = 250: at most 249 robots fit" in msg
+    msg = _err(robot={"count": 40}, arena={"start_pose": "random"})
+    assert "at most 31 robots" in msg and "arena.starts" in msg
+    msg = _err(robot={"count": 2, "physics": "rule"})
+    assert "robot.count = 2 needs robot.physics = 'dynamics2d'" in msg
+    msg = _err(robot={"count": 3}, arena={"starts": [[-1.0, 1.0, 0], [1.0, 1.0, 0]]})
+    assert "needs 3 poses in arena.starts, which lists 2" in msg
+    msg = _err(robot={"count": 2}, arena={"starts": [[-1.0, 1.0, 0], [-1.0, 1.1, 90]]})
+    assert "arena.starts[0] = [-1.0, 1.0, 0.0] and arena.starts[1] = [-1.0, 1.1, 90.0]: the two robots overlap" in msg
+    msg = _err(robot={"count": 2}, arena={"starts": [[-1.0, 1.0, 0], [0.55, 0.0, 0]]})
+    assert "arena.starts[1] = [0.55, 0.0, 0.0]: the robot body" in msg and "box 4" in msg
+    msg = _err(arena={"starts": [[1.0, 1.0]]})
+    assert "arena.starts[0] = [1.0, 1.0]: must be [x, y, heading_degrees]" in msg
+    assert "robot.network = 'clones': allowed values are ['own', 'shared']" in _err(robot={"network": "clones"})
+    assert "robot.physics = 'box2d': allowed values are ['rule', 'dynamics2d']" in _err(robot={"physics": "box2d"})
+
+
+def test_listed_poses_run_in_order():
+    exp = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 1}, "robot": {"physics": "dynamics2d",
+                         "count": 2}, "arena": {"starts": [[-1.0, 1.0, 0], [1.0, -1.0, 90], [0.0, 1.2, 0]]},
+                         "protocol": {"trials": 1, "ticks": 5}})
+    g = grid.GridRun(exp)
+    w = g.batches[0].life.sim.world
+    np.testing.assert_allclose(np.asarray(w.pos[0]), [[-1.0, 1.0], [1.0, -1.0]])
+    np.testing.assert_allclose(np.asarray(w.angle[0]), [0.0, math.pi / 2], atol=1e-7)
