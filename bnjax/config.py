@@ -402,6 +402,8 @@ def from_dict(d: dict[str, Any], source: str = "config") -> Experiment:
 
 def _parse_field(name: str, f: Field, value):
     if f.type is list:
+        if isinstance(value, tuple):  # a list field's value as `Experiment` holds it (tuples)
+            value = [list(v) if isinstance(v, tuple) else v for v in value]
         return _parse_list_field(name, value)
     if isinstance(value, list):
         if not f.sweepable:
