@@ -17,7 +17,7 @@ if _os.environ.get("BNJAX_CPU_FMA", "0") != "1" and "xla_cpu_max_isa" not in _os
 
 __version__ = "0.1.0"
 
-from bnjax import analysis, distributed, export
+from bnjax import analysis, distributed, dynamics2d, export, swarm
 from bnjax.acceptance import Acceptance
 from bnjax.adaptation import Life, Trial, decide, epoch, init_life, live, live_batch, trial_params
 from bnjax.arena import Arena, box_depth, make_arena, paper_arena, with_circles
@@ -32,6 +32,7 @@ from bnjax.protocol import Protocol
 from bnjax.robot import START_POSE, Params, SolverState, State, Tick, init_state, make_params, rollout, tick, trial
 from bnjax.sensing import add_noise, binarise, hit_distances, ray_box, ray_circle, readings
 from bnjax.sharding import per_device, shard
+from bnjax.swarm import SwarmLife, SwarmState, SwarmTrial
 
 __all__ = [
     "FOOTBOT",
@@ -54,11 +55,15 @@ __all__ = [
     "SolverState",
     "State",
     "Structure",
+    "SwarmLife",
+    "SwarmState",
+    "SwarmTrial",
     "Tick",
     "Trial",
     "add_noise",
     "analysis",
     "distributed",
+    "dynamics2d",
     "arena_of",
     "binarise",
     "box_depth",
@@ -90,6 +95,7 @@ __all__ = [
     "run_grid",
     "save_network",
     "shard",
+    "swarm",
     "tick",
     "to_bnet",
     "trial",

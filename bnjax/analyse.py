@@ -429,6 +429,16 @@ def check_finished(run_dir: Path, meta: dict) -> None:
                          f"`bnjax resume {run_dir}` before analysing")
 
 
+def check_one_robot(exp, what: str) -> None:
+    """`bnjax analyse` and `bnjax export` take one robot per arena: refuse several, naming
+    the field (a robot of a shared arena cannot be replayed or measured alone)."""
+    counts = sorted({c["robot.count"] for c in exp.cells()})
+    if counts != [1]:
+        raise ValueError(f"robot.count = {counts[-1]}: `bnjax {what}` works on runs with one robot per arena "
+                         f"(robot.count = 1); a robot that shares its arena depends on the others' moves, so it "
+                         f"cannot be replayed alone")
+
+
 def select_rows(hist: dict, rows) -> list[int]:
     """Sorted distinct history rows: None (all), a spec string as `bnjax export --replica`
     takes ("3,7", "best:N,BIAS,ENC", "median:N,BIAS,ENC", or "all"), or integers."""
@@ -673,6 +683,7 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
     run_dir = Path(run_dir)
     exp, hist, meta = rundir.load(run_dir)
     check_finished(run_dir, meta)
+    check_one_robot(exp, "analyse")
     trials = _int_setting("trials", trials, 1)
     history = _int_setting("history", history, 1)
     if estimator not in ESTIMATORS:

@@ -1157,6 +1157,9 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     if meta.get("status") != "finished" or not (run_dir / "final.npz").exists():
         raise ValueError(f"{run_dir}: the run is not finished (status {meta.get('status')!r}); finish it with "
                          f"`bnjax resume {run_dir}` before exporting")
+    from bnjax.analyse import check_one_robot
+
+    check_one_robot(exp, "export")
     written = []
     for row in rows:
         params, start, ticks, epoch = rundir.replay_start(run_dir, exp, hist, row, trial)

@@ -12,8 +12,9 @@ Every robot follows the single-robot rules of `bnjax.robot`, and they share each
      entering hits only; each robot's own noise stream;
   4. every robot's fitness term with its own wheel bits.
 A tick costs O(M) per robot: every robot tests its rays against the 2 (M - 1) circles of
-the others (exact culling of far robots would keep up to 19 of them, so for M <= 20 it
-would drop nothing) and the solver has one slot per robot pair ((M - 1) / 2 per robot).
+the others (an exact cull of far robots would keep the ~9 whose centres can lie within
+0.28 m, so it pays only beyond M of about 10) and the solver has one slot per robot pair
+((M - 1) / 2 per robot). Measured in docs/model.md ("Several robots in one arena").
 
 Each robot has its own network, coupling, node values, noise stream and adaptation: a
 trial runs all M candidates at once (trial boundaries shared), then each robot accepts
@@ -24,7 +25,8 @@ highest mean trial fitness of its robots) for exact replays (`bnjax report` draw
 Keys (`bnjax.grid`): robot r of an arena has key fold_in(arena key, r) and splits it as
 one robot does (network, then life: noise stream, proposals, coupling, start pose), so
 an arena's robots are independent replicas of the single-robot experiment and a robot
-keeps its numbers when robots are added after it... up to their interaction.
+keeps its key, network and coupling when robots are added after it (its trajectory then
+changes through their interaction).
 
 Start poses: listed (`Protocol.starts`, one (x, y, heading) per robot), or drawn in turn
 (`random_poses`): robot r takes the first of its 64 uniform candidates whose body clears

@@ -14,8 +14,10 @@ python3 -c "import jax, jaxlib; print(jax.__version__, jaxlib.__version__, jax.d
 export PYTHONUNBUFFERED=1
 # tests that exercise the kernels (the CLI/multi-device tests are CPU-specific)
 # (evosax, lupa, cana, dit and pyinform are not on the device image: their tests skip)
-timeout 200 python3 -m pytest -q -o addopts='' tests/test_robot.py tests/test_fast_paths.py tests/test_grid.py tests/test_adaptation.py \
-  tests/test_analysis.py tests/test_dynamics2d.py tests/test_model_constants.py 2>&1 | tee "$OUT/tests.log" | tail -3
+timeout 190 python3 -m pytest -q -o addopts='' tests/test_robot.py tests/test_fast_paths.py tests/test_grid.py tests/test_adaptation.py \
+  tests/test_analysis.py tests/test_dynamics2d.py tests/test_model_constants.py \
+  tests/test_swarm.py -k "not closed_loop and not killed and not several_robots_run and not replay and not one_robot_cells" \
+  2>&1 | tee "$OUT/tests.log" | tail -3
 # the same small grid on CPU and GPU: sensor bits, decisions and best fitness compared
 timeout 100 python3 - <<'PY' 2>&1 | tee "$OUT/cpu_vs_gpu.txt"
 import bnjax, jax, numpy as np
@@ -24,11 +26,20 @@ from bnjax.grid import run_grid
 exp = cfg.from_dict({"experiment": {"preset": "authors", "replicas": 4}, "network": {"n": 100, "bias": [0.21, 0.5]},
                      "sensing": {"noise": [0.0, 0.01]}, "protocol": {"trials": 10},
                      "mechanism": {"name": ["inputs", "inputs_outputs", "functions"]}})
-res = {}
+# and several robots per arena on the solver (issue 11)
+swarm = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 3}, "network": {"n": 100, "bias": 0.5},
+                       "robot": {"physics": "dynamics2d", "count": [1, 4]}, "arena": {"start_pose": "random"},
+                       "protocol": {"trials": 4, "ticks": 300}})
+res, sw = {}, {}
 for dev in ("cpu", "gpu"):
     with jax.default_device(jax.devices(dev)[0]):
         t = run_grid(exp).table()
         res[dev] = (t["accepted"], t["best_fitness"], t["fitness"])
+        ts = run_grid(swarm).table()
+        sw[dev] = (ts["fitness"], ts["contacts"])
+print("several robots: trial fitness identical:", np.array_equal(sw["cpu"][0], sw["gpu"][0]),
+      " contacts identical:", np.array_equal(sw["cpu"][1], sw["gpu"][1]),
+      " max |fitness diff|:", float(np.nanmax(np.abs(sw["cpu"][0] - sw["gpu"][0]))))
 acc_same = np.array_equal(res["cpu"][0], res["gpu"][0])
 best_same = np.array_equal(res["cpu"][1], res["gpu"][1])
 print("decisions identical:", acc_same, " best fitness identical:", best_same,
@@ -37,12 +48,14 @@ print("decisions identical:", acc_same, " best fitness identical:", best_same,
 PY
 # the per-tick noise streams (issue 15): JAX's rbg / unsafe_rbg and a counter-based
 # Threefry against the default, side by side (on CPU rbg is 2.9x slower, see the notes)
-timeout 40 python3 scripts/rng_streams.py --robots 10000 --ticks 200 --repeats 5 2>&1 | tee "$OUT/rng_streams.md"
-timeout 150 python3 scripts/benchmark.py --impls bnjax --robots 1000 10000 100000 --sizes 100 1000 --repeats 3 --out "$OUT" 2>&1 | tail -20
-# the full authors grid through the CLI, cut off after 90 s if it has not finished: the
+timeout 30 python3 scripts/rng_streams.py --robots 10000 --ticks 200 --repeats 5 2>&1 | tee "$OUT/rng_streams.md"
+timeout 140 python3 scripts/benchmark.py --impls bnjax --robots 1000 10000 100000 --sizes 100 1000 --repeats 3 --out "$OUT" 2>&1 | tail -20
+# the full authors grid through the CLI, cut off after 60 s if it has not finished: the
 # run's metadata.json (robot-steps done, elapsed) then gives the throughput and a
 # projection of the whole grid's time (the goal: under a minute on one H100)
-timeout 90 python3 -m bnjax.cli run configs/authors.toml --out /tmp/bnjax_authors --no-progress 2>&1 | tail -3
+# several robots per arena (issue 11): cost per robot-step against M, on a wide batch
+timeout 60 python3 scripts/solver_cost.py --robots 3840 --ticks 20 --counts 1 4 16 2>&1 | tee "$OUT/swarm_cost.md" | tail -6
+timeout 60 python3 -m bnjax.cli run configs/authors.toml --out /tmp/bnjax_authors --no-progress 2>&1 | tail -3
 python3 - <<'PY' 2>&1 | tee "$OUT/authors_grid.txt"
 import json
 m = json.load(open("/tmp/bnjax_authors/metadata.json"))

@@ -486,3 +486,19 @@ def test_listed_poses_run_in_order():
     w = g.batches[0].life.sim.world
     np.testing.assert_allclose(np.asarray(w.pos[0]), [[-1.0, 1.0], [1.0, -1.0]])
     np.testing.assert_allclose(np.asarray(w.angle[0]), [0.0, math.pi / 2], atol=1e-7)
+
+
+def test_analyse_and_export_refuse_several_robots(swarm_run):
+    tmp, _ = swarm_run
+    r = bnjax("analyse", str(tmp / "full"), "--out", str(tmp / "an"))
+    assert r.returncode != 0 and "robot.count = 3: `bnjax analyse` works on runs with one robot per arena" in r.stderr
+    r = bnjax("export", str(tmp / "full"), "--replica", "0", "--out", str(tmp / "ex"))
+    assert r.returncode != 0 and "robot.count = 3: `bnjax export`" in r.stderr
+
+
+def test_committed_swarm_configs_validate():
+    exp = cfg.load("configs/swarm/swarm.toml")
+    assert exp.robot_steps == 10 * 5 * 2 * 1200 * 1200 * (1 + 2 + 4 + 8)
+    program = grid.program_of(exp.programs()[0])
+    assert program.protocol.start == robot.START_POSE  # robot 0 at the paper's start pose
+    assert cfg.load("configs/solver/authors_dynamics2d.toml").fingerprint() != cfg.load("configs/authors.toml").fingerprint()
