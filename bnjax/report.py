@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import warnings
 from pathlib import Path
 
 import jax
@@ -111,9 +112,18 @@ def statistics(exp, hist):
             if not len(x):
                 continue
             q1, med, q3 = np.percentile(x, [25, 50, 75])
-            summary.append({**{short(k): v for k, v in fc.items()}, "encoding": enc, "bias": b,
-                            "replicas": len(x), "median": med, "q1": q1, "q3": q3, "mean": x.mean(),
-                            "frac_above_0.7": float((x > GOOD).mean())})
+            row = {**{short(k): v for k, v in fc.items()}, "encoding": enc, "bias": b,
+                   "replicas": len(x), "median": med, "q1": q1, "q3": q3, "mean": x.mean(),
+                   "frac_above_0.7": float((x > GOOD).mean())}
+            if "contacts" in hist:  # the arenas' measures: per arena its mean over the trials run
+                rows = mask(hist, fc, enc, b)
+                c = np.where(hist["contacts"] >= 0, hist["contacts"], np.nan)
+                with warnings.catch_warnings():  # one robot per arena: all nan, reported as such
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    row["contacts"] = float(np.nanmedian(samples(hist, np.nanmean(c, axis=1), rows)))
+                    row["clearance"] = float(np.nanmedian(samples(hist, np.nanmean(hist["clearance"], axis=1),
+                                                                  rows)))
+            summary.append(row)
         for b1, b2 in itertools.combinations(_biases(exp), 2):
             x, y = groups[b1], groups[b2]
             if len(x) < 2 or len(y) < 2 or np.all(np.concatenate([x, y]) == x[0]):
@@ -146,12 +156,21 @@ def _markdown(exp, meta, summary, tests, done) -> str:
                  "(robots of one arena are not independent samples)." if any(c["robot.count"] > 1 for c in exp.cells())
                  else ""), ""]
     keys = [short(k) for k in facet_fields(exp)]
-    lines += ["| " + " | ".join(keys) + " | encoding | bias | replicas | median | Q1 | Q3 | fraction > 0.7 |",
-              "|---" * (len(keys) + 7) + "|"]
+    arena = bool(summary) and "contacts" in summary[0]
+    extra = " robot-robot contacts per trial | clearance (m) |" if arena else ""
+    lines += ["| " + " | ".join(keys) + " | encoding | bias | replicas | median | Q1 | Q3 | fraction > 0.7 |" + extra,
+              "|---" * (len(keys) + 7 + 2 * arena) + "|"]
     for r in summary:
+        more = ""
+        if arena:
+            more = "".join(f" {v:.4g} |" if np.isfinite(v) else " - |" for v in (r["contacts"], r["clearance"]))
         lines.append("| " + " | ".join(str(r[k]) for k in keys) + f" | {r['encoding']} | {r['bias']} | "
                      f"{r['replicas']} | {r['median']:.4f} | {r['q1']:.4f} | {r['q3']:.4f} | "
-                     f"{r['frac_above_0.7']:.3f} |")
+                     f"{r['frac_above_0.7']:.3f} |" + more)
+    if arena:
+        lines += ["", "Contacts: pairs of bases touching after a tick, summed over a trial (pair-ticks); "
+                  "clearance: the mean gap from a base to the nearest other base. Both are each arena's mean over "
+                  "its trials, then the median over arenas; '-' for one robot per arena."]
     lines += ["", f"Pairwise Mann-Whitney U (Wilcoxon rank-sum) tests, two-sided, alpha = {ALPHA}.", ""]
     bs = _biases(exp)
     for fc, enc in itertools.product(facets(exp), _encodings(exp)):

@@ -39,11 +39,14 @@ def planned_memory(exp: cfg.Experiment) -> int:
     """Bytes the host history and the device state of a whole experiment take (an
     estimate, before anything is allocated): per replica, the history (13 bytes a trial)
     kept twice (run and checkpoint copies), and per robot about 12 bytes a node (node
-    values, planar inputs, tables and the genomes and replay states the life keeps)."""
+    values, planar inputs, tables and the genomes and replay states the life keeps); an
+    arena of M robots holds M of those, and its measures (8 bytes a trial, twice)."""
     r = len(exp.replica_indices())
     total = 0
     for c in exp.cells():
-        total += r * (2 * 13 * c["protocol.trials"] + 12 * c["network.n"] * c["network.k"] + 4096)
+        m = c["robot.count"]
+        total += r * m * (2 * 13 * c["protocol.trials"] + 12 * c["network.n"] * c["network.k"] + 4096)
+        total += r * (2 * 8 * c["protocol.trials"] if m > 1 else 0)
     return total
 
 
