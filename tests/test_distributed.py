@@ -173,6 +173,52 @@ def test_two_processes_give_the_one_process_numbers(tmp_path):
     assert meta["status"] == "finished" and meta["process_count"] == 2 and meta["device_count"] == 2
 
 
+SWARM_CONFIG = """
+[experiment]
+name = "mp-swarm"
+preset = "paper"
+replicas = 3
+
+[network]
+n = 40
+bias = 0.5
+
+[robot]
+physics = "dynamics2d"
+count = [1, 3]
+
+[arena]
+start_pose = "random"
+
+[protocol]
+trials = 4
+ticks = 50
+
+[run]
+chunk_epochs = 2
+"""
+
+
+def test_two_processes_give_the_one_process_numbers_with_several_robots(tmp_path):
+    """Arenas of several robots (a `swarm.SwarmLife` per row) split over processes: the
+    same files as one process (3 arenas a program: one process holds 2, the other 1 and
+    a padding row)."""
+    cfg = tmp_path / "swarm.toml"
+    cfg.write_text(SWARM_CONFIG)
+    one = subprocess.run([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(tmp_path / "one"),
+                          "--no-progress"], env=_env(), capture_output=True, text=True, timeout=600)
+    assert one.returncode == 0, one.stderr
+    codes, errs = _wait(_launch(cfg, tmp_path / "two", 2, free_port()))
+    assert codes == [0, 0], errs
+    a, b = _files(tmp_path / "one"), _files(tmp_path / "two")
+    assert a.keys() == b.keys() and "history.npz/robot" in a
+    for k in a:
+        if isinstance(a[k], np.ndarray):
+            assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
+        else:
+            assert a[k] == b[k], k
+
+
 def test_processes_with_different_configs_stop_before_any_compute(tmp_path):
     for s in (5, 6):
         (tmp_path / f"s{s}.toml").write_text(CONFIG.format(seed=s))
