@@ -31,6 +31,25 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
                                f" --xla_force_host_platform_device_count={os.cpu_count()}").strip()
 
 
+def timed(step, params, states, repeats: int) -> tuple[float, float]:
+    """(compile seconds, median seconds of `repeats` calls after one warm-up) of a
+    per-device rollout step that donates its states."""
+    import jax
+
+    t0 = time.perf_counter()
+    compiled = step.lower(params, states).compile()
+    compile_s = time.perf_counter() - t0
+    states, f = compiled(params, states)  # warm-up
+    jax.block_until_ready(f)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        states, f = compiled(params, states)
+        jax.block_until_ready(f)
+        times.append(time.perf_counter() - t0)
+    return compile_s, statistics.median(times)
+
+
 def measure(physics: str, n: int, robots: int, ticks: int, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
@@ -48,18 +67,7 @@ def measure(physics: str, n: int, robots: int, ticks: int, repeats: int) -> dict
     params = shard(jax.vmap(lambda nt, c: robot.make_params(nt, arena, c))(nets, coupling), robots)
     states = shard(jax.vmap(lambda k: robot.init_state(k, n, physics=physics, arena=arena))(keys), robots)
     step = per_device(jax.vmap(lambda p, s: robot._rollout(p, s, ticks)[:2]), donate_argnums=(1,))
-    t0 = time.perf_counter()
-    compiled = step.lower(params, states).compile()
-    compile_s = time.perf_counter() - t0
-    states, f = compiled(params, states)  # warm-up
-    jax.block_until_ready(f)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        states, f = compiled(params, states)
-        jax.block_until_ready(f)
-        times.append(time.perf_counter() - t0)
-    t = statistics.median(times)
+    compile_s, t = timed(step, params, states, repeats)
     return {"physics": physics, "n": n, "robots": robots, "ticks": ticks, "compile_s": compile_s,
             "steps_per_s": robots * ticks / t, "us_per_step": t / (robots * ticks) * 1e6,
             "device": f"{jax.device_count()} x {jax.devices()[0].device_kind}"}
@@ -94,18 +102,7 @@ def measure_swarm(m: int, n: int, robots: int, ticks: int, repeats: int) -> dict
     params, states = jax.jit(jax.vmap(one))(keys)
     params, states = shard(params, arenas), shard(states, arenas)
     step = per_device(jax.vmap(lambda p, s: swarm._rollout(p, s, ticks)[:2]), donate_argnums=(1,))
-    t0 = time.perf_counter()
-    compiled = step.lower(params, states).compile()
-    compile_s = time.perf_counter() - t0
-    states, f = compiled(params, states)
-    jax.block_until_ready(f)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        states, f = compiled(params, states)
-        jax.block_until_ready(f)
-        times.append(time.perf_counter() - t0)
-    t = statistics.median(times)
+    compile_s, t = timed(step, params, states, repeats)
     steps = arenas * m * ticks
     return {"m": m, "n": n, "robots": arenas * m, "arenas": arenas, "compile_s": compile_s,
             "steps_per_s": steps / t, "us_per_step": t / steps * 1e6}

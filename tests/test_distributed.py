@@ -152,9 +152,11 @@ def _files(run):
     return out
 
 
-def test_two_processes_give_the_one_process_numbers(tmp_path):
+def _one_and_two_processes_agree(tmp_path, text: str) -> dict:
+    """Run the config `text` as one process and as two: every file and array the same
+    (nan equal to nan); returns the one-process files."""
     cfg = tmp_path / "mp.toml"
-    cfg.write_text(CONFIG.format(seed=5))
+    cfg.write_text(text)
     one = subprocess.run([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(tmp_path / "one"),
                           "--no-progress"], env=_env(), capture_output=True, text=True, timeout=600)
     assert one.returncode == 0, one.stderr
@@ -167,6 +169,11 @@ def test_two_processes_give_the_one_process_numbers(tmp_path):
             assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
         else:
             assert a[k] == b[k], k
+    return a
+
+
+def test_two_processes_give_the_one_process_numbers(tmp_path):
+    _one_and_two_processes_agree(tmp_path, CONFIG.format(seed=5))
     import json
 
     meta = json.loads((tmp_path / "two" / "metadata.json").read_text())
@@ -203,20 +210,8 @@ def test_two_processes_give_the_one_process_numbers_with_several_robots(tmp_path
     """Arenas of several robots (a `swarm.SwarmLife` per row) split over processes: the
     same files as one process (3 arenas a program: one process holds 2, the other 1 and
     a padding row)."""
-    cfg = tmp_path / "swarm.toml"
-    cfg.write_text(SWARM_CONFIG)
-    one = subprocess.run([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(tmp_path / "one"),
-                          "--no-progress"], env=_env(), capture_output=True, text=True, timeout=600)
-    assert one.returncode == 0, one.stderr
-    codes, errs = _wait(_launch(cfg, tmp_path / "two", 2, free_port()))
-    assert codes == [0, 0], errs
-    a, b = _files(tmp_path / "one"), _files(tmp_path / "two")
-    assert a.keys() == b.keys() and "history.npz/robot" in a
-    for k in a:
-        if isinstance(a[k], np.ndarray):
-            assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
-        else:
-            assert a[k] == b[k], k
+    files = _one_and_two_processes_agree(tmp_path, SWARM_CONFIG)
+    assert "history.npz/robot" in files
 
 
 def test_processes_with_different_configs_stop_before_any_compute(tmp_path):
