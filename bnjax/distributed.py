@@ -194,7 +194,7 @@ def rendezvous(coordinator: str, processes: int, process_id: int, timeout_s: flo
                 server.settimeout(max(0.01, deadline - time.monotonic()))
                 try:
                     conn, _ = server.accept()
-                except (TimeoutError, socket.timeout):
+                except TimeoutError:
                     missing = sorted(set(range(1, processes)) - set(peers))
                     problem = (f"process{'es' if len(missing) > 1 else ''} {', '.join(map(str, missing))} of "
                                f"{processes} did not reach the coordinator {coordinator} within {timeout_s} s")

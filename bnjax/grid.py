@@ -395,7 +395,9 @@ class GridRun:
         for p, b in enumerate(self.batches):
             r = b.rows
             m = b.program.robots
-            each = lambda v, m=m: np.repeat(np.asarray(v)[:b.size], m, axis=0)  # noqa: E731 - one per robot
+            def each(v, m=m, size=b.size):  # one entry per robot
+                return np.repeat(np.asarray(v)[:size], m, axis=0)
+
             cells = [self.cells[i] for i in r["cell"]]
             cols["n"].append(np.full(b.size * m, b.program.n))
             cols["bias"].append(each(r["bias"]))

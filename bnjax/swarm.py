@@ -56,7 +56,7 @@ import numpy as np
 
 from bnjax import adaptation, dynamics2d, robot, sensing
 from bnjax import network as bn
-from bnjax.adaptation import Life, Trial
+from bnjax.adaptation import Life
 from bnjax.arena import Arena
 from bnjax.constants import FOOTBOT, FootBot
 from bnjax.protocol import Protocol
