@@ -192,7 +192,7 @@ bias = 0.5
 
 [robot]
 physics = "dynamics2d"
-count = [1, 3]
+count = 3
 
 [arena]
 start_pose = "random"
@@ -208,8 +208,8 @@ chunk_epochs = 2
 
 def test_two_processes_give_the_one_process_numbers_with_several_robots(tmp_path):
     """Arenas of several robots (a `swarm.SwarmLife` per row) split over processes: the
-    same files as one process (3 arenas a program: one process holds 2, the other 1 and
-    a padding row)."""
+    same files as one process (3 arenas: one process holds 2, the other 1 and a padding
+    row)."""
     files = _one_and_two_processes_agree(tmp_path, SWARM_CONFIG)
     assert "history.npz/robot" in files
 
