@@ -165,7 +165,8 @@ def test_a_robot_sees_another_robots_base_at_the_analytic_distance():
     t_all = np.asarray(jax.vmap(lambda c_, r_: robot.sensing.ray_circle(
         w.pos[1] + R * robot.sensing.ray_directions(w.angle[1]), robot.sensing.ray_directions(w.angle[1]), c_, r_),
         in_axes=(0, 0))(cs[1], rad))  # robot 1's rays on its own two circles
-    assert np.isinf(t_all).all() or np.isfinite(t_own).any()
+    assert np.isfinite(t_own).any()  # robot 1 sees robot 0 through its masked hits
+    assert np.isinf(t_all).all()  # its rays start outside its own circles and leave them
 
 
 def test_gripper_circle_is_seen_and_a_ray_starting_inside_sees_nothing():
@@ -187,8 +188,7 @@ def test_gripper_circle_is_seen_and_a_ray_starting_inside_sees_nothing():
     base_t = float(robot.sensing.ray_circle(jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32), cs[1, 0],
                                             rad[0]))
     assert t == pytest.approx(0.06 - 0.01, abs=1e-5) and t < base_t  # the gripper circle, before the base
-    inside = swarm.robot_hits(w.pos[0], w.angle[0], jnp.asarray([[o, o]], jnp.float32)[:, :, :] * 1.0,
-                              rad, own=5)
+    inside = swarm.robot_hits(w.pos[0], w.angle[0], jnp.asarray([[o, o]], jnp.float32), rad, own=5)
     assert np.isinf(np.asarray(inside)[0])
 
 
