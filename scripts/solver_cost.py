@@ -11,6 +11,7 @@ Prints a Markdown table.
   python scripts/solver_cost.py                       # n = 100, 1000 robots
   python scripts/solver_cost.py --robots 1000 --sizes 100 1000 --ticks 200
   python scripts/solver_cost.py --robots 960 --counts 1 2 4 8 16   # + several robots
+  python scripts/solver_cost.py --robots 960 --counts 16 --passes auto static --counts-only
 
 With `--counts`, every count M runs `robots / M` arenas of M robots (random start poses
 in the paper arena, each robot its own network: what a `robot.count = M` grid program
@@ -29,6 +30,9 @@ import time
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                                f" --xla_force_host_platform_device_count={os.cpu_count()}").strip()
+
+
+from bnjax.dynamics2d import UNROLL_SLOTS as AUTO_UNROLL  # noqa: E402  (after XLA_FLAGS)
 
 
 def timed(step, params, states, repeats: int) -> tuple[float, float]:
@@ -73,6 +77,13 @@ def measure(physics: str, n: int, robots: int, ticks: int, repeats: int) -> dict
             "device": f"{jax.device_count()} x {jax.devices()[0].device_kind}"}
 
 
+def use_pass(form: str) -> None:
+    """Make `dynamics2d.tick` trace the contact pass `form` from now on."""
+    from bnjax import dynamics2d as d2
+
+    d2.UNROLL_SLOTS = {"auto": AUTO_UNROLL, "static": 10**6, "scan": 0}[form]
+
+
 def measure_swarm(m: int, n: int, robots: int, ticks: int, repeats: int) -> dict:
     """M = 1: the single-robot solver program (what a `robot.count = 1` grid runs; its
     world has no pair slots, which zero-size arrays would otherwise need)."""
@@ -115,27 +126,39 @@ def main(argv=None) -> None:
     ap.add_argument("--ticks", type=int, default=100, help="ticks per timed rollout")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--counts", type=int, nargs="*", default=[], help="robots per arena M (several robots)")
+    ap.add_argument("--passes", nargs="+", default=["auto"], choices=["auto", "static", "scan"],
+                    help="contact-pass forms to time side by side (several robots)")
+    ap.add_argument("--counts-only", action="store_true", help="skip the rule-against-solver table")
     a = ap.parse_args(argv)
-    rows = [measure(p, n, a.robots, a.ticks, a.repeats) for n in a.sizes for p in ("rule", "dynamics2d")]
-    print(f"robots = {a.robots}, {a.ticks} ticks a timed rollout, median of {a.repeats}; {rows[0]['device']}\n")
-    print("| physics | n | robot-steps/s | us per robot-step | cost vs rule | compile (s) |")
-    print("|---|---|---|---|---|---|")
+    rows = [] if a.counts_only else [measure(p, n, a.robots, a.ticks, a.repeats)
+                                     for n in a.sizes for p in ("rule", "dynamics2d")]
+    import jax
+
+    print(f"robots = {a.robots}, {a.ticks} ticks a timed rollout, median of {a.repeats}; "
+          f"{jax.device_count()} x {jax.devices()[0].device_kind}\n")
+    if rows:
+        print("| physics | n | robot-steps/s | us per robot-step | cost vs rule | compile (s) |")
+        print("|---|---|---|---|---|---|")
     for r in rows:
         base = next(x for x in rows if x["n"] == r["n"] and x["physics"] == "rule")
         print(f"| {r['physics']} | {r['n']} | {r['steps_per_s']:.3g} | {r['us_per_step']:.2f} | "
               f"{base['steps_per_s'] / r['steps_per_s']:.1f}x | {r['compile_s']:.1f} |")
     if a.counts:
         print(f"\nseveral robots per arena (dynamics2d), {a.robots} robots in robots / M arenas\n")
-        print("| M | n | arenas | robot-steps/s | us per robot-step | cost vs M = 1 | per robot-step / M | "
-              "compile (s) |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| contact pass | M | n | arenas | robot-steps/s | us per robot-step | cost vs M = 1 | "
+              "per robot-step / M | compile (s) |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for n in a.sizes:
-            srows = [measure_swarm(m, n, a.robots, a.ticks, a.repeats) for m in a.counts]
-            base = srows[0]
-            for r in srows:
-                c = r["us_per_step"] / base["us_per_step"]
-                print(f"| {r['m']} | {n} | {r['arenas']} | {r['steps_per_s']:.3g} | {r['us_per_step']:.2f} | "
-                      f"{c:.2f}x | {c / r['m'] * base['m']:.2f} | {r['compile_s']:.1f} |", flush=True)
+            for m in a.counts:
+                for form in a.passes:
+                    use_pass(form)
+                    r = measure_swarm(m, n, a.robots, a.ticks, a.repeats)
+                    if m == a.counts[0] and form == a.passes[0]:
+                        base = r
+                    c = r["us_per_step"] / base["us_per_step"]
+                    print(f"| {form} | {r['m']} | {n} | {r['arenas']} | {r['steps_per_s']:.3g} | "
+                          f"{r['us_per_step']:.2f} | {c:.2f}x | {c / r['m'] * base['m']:.2f} | "
+                          f"{r['compile_s']:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
