@@ -97,6 +97,9 @@ def main(argv=None) -> int:
     p_res.add_argument("--restart", action="store_true",
                        help="start again from epoch 0 when the checkpoints are gone")
     p_res.add_argument("--no-progress", action="store_true")
+    p_res.add_argument("--allow-jax-change", action="store_true",
+                       help="resume although the run was started under another JAX version (recorded in "
+                            "metadata.json; the numbers may then differ from an uninterrupted run)")
     for p in (p_run, p_res):
         g = p.add_argument_group("several processes (jax.distributed; see README, 'Several processes')")
         g.add_argument("--processes", type=int, default=None,
@@ -189,7 +192,7 @@ def main(argv=None) -> int:
         elif args.command == "resume":
             from bnjax.runner import Run
 
-            run = Run.open(args.dir, restart=args.restart)
+            run = Run.open(args.dir, restart=args.restart, allow_jax_change=args.allow_jax_change)
             print(f"{_who()}resuming {run.exp.name} at epoch {run.epoch}/{run.grid.trials}")
             run.execute(progress=not args.no_progress, pending_stop=_pending_stop)
         elif args.command == "export":

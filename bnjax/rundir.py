@@ -202,6 +202,27 @@ def versions() -> dict:
             "scipy": scipy.__version__, "matplotlib": matplotlib.__version__, "python": platform.python_version()}
 
 
+def check_jax(out: Path, meta: dict, allow: bool = False) -> tuple[str, str] | None:
+    """Refuse (RunDirError) to resume a run under another JAX version than the one that
+    started it (metadata.json `versions.jax`), unless `allow`; then return (its version,
+    this one) for the metadata's `jax_changes`. None when they agree or the run predates
+    the record. A run's numbers are bit for bit those of one XLA: JAX 0.12's CPU sin and
+    cos are correctly rounded where earlier versions called glibc's (they differ on about
+    1% of float32 arguments), so a run continued under it would not equal an
+    uninterrupted one (README, "Determinism")."""
+    import jax
+
+    was = (meta.get("versions") or {}).get("jax")
+    if was is None or was == jax.__version__:
+        return None
+    if not allow:
+        raise RunDirError(f"{out} was started with JAX {was}; this is JAX {jax.__version__}. Another XLA may round "
+                          "some float operations differently, so the rest of the run would not equal an "
+                          f"uninterrupted run bit for bit. Resume it with JAX {was}, or pass --allow-jax-change to "
+                          "continue anyway (metadata.json then records the change and its epoch)")
+    return was, jax.__version__
+
+
 def write_new(out: Path, exp: cfg.Experiment) -> dict:
     """config.toml and metadata.json of a new run (status "running")."""
     import jax
@@ -308,7 +329,7 @@ def load(out: str | Path) -> tuple[cfg.Experiment, dict, dict]:
             return exp, {k: f[k] for k in f.files}, meta
     from bnjax.runner import Run
 
-    run = Run.open(out, lock=False)
+    run = Run.open(out, lock=False, allow_jax_change=True)  # reading what is stored, not continuing it
     if run.grid.epoch == 0:
         raise RunDirError(f"{out}: the run has not finished its first chunk yet (no checkpoint); nothing to report")
     t = run.grid.table()

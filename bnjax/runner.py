@@ -86,6 +86,7 @@ class Run:
         self.lock = lock
         self.grid = GridRun(exp)
         self.resumed_from = None
+        self.jax_change = None  # (from, to) when resumed under another JAX version (allowed)
 
     @property
     def epoch(self) -> int:
@@ -120,12 +121,14 @@ class Run:
         return run
 
     @classmethod
-    def open(cls, out: str | Path, restart: bool = False, lock: bool = True) -> Run:
+    def open(cls, out: str | Path, restart: bool = False, lock: bool = True,
+             allow_jax_change: bool = False) -> Run:
         """Reopen a run directory at its latest readable checkpoint.
 
         Refuses a changed config, metadata without a fingerprint, checkpoints of another
-        config, and (unless `restart`) a run whose checkpoints are gone. A checkpoint that
-        cannot be read falls back to the previous kept one, with a note.
+        config, (unless `restart`) a run whose checkpoints are gone, and (unless
+        `allow_jax_change`) a run started under another JAX version (`rundir.check_jax`).
+        A checkpoint that cannot be read falls back to the previous kept one, with a note.
         """
         out = Path(out)
         lock = lock and _primary()  # under bnjax.distributed process 0 holds the lock for all
@@ -133,7 +136,9 @@ class Run:
         try:
             exp, meta = rundir.read_experiment(out)
             _agree_on(exp, out)
+            change = rundir.check_jax(out, meta, allow_jax_change)
             run = cls(exp, out, held)
+            run.jax_change = change
             ck_dir = out / "checkpoints"
             if not ck_dir.exists() or not any(p.name.isdigit() for p in ck_dir.iterdir()):
                 if meta.get("epochs_done", 0) > 0 and not restart:
@@ -186,6 +191,10 @@ class Run:
         t_start = time.perf_counter()
         if jax.process_count() > 1 or "process_count" in meta:  # the last session's processes and devices
             meta.update(process_count=jax.process_count(), device_count=jax.device_count())
+        if self.jax_change is not None:  # allowed, and written down where the numbers are
+            was, now = self.jax_change
+            meta.setdefault("jax_changes", []).append({"epoch": g.epoch, "from": was, "to": now})
+            self.jax_change = None
         elapsed0 = meta.get("elapsed_s", 0.0)
         done_steps = meta.get("robot_steps_done", 0) if g.epoch else 0
         first = True

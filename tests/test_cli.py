@@ -100,6 +100,30 @@ def test_resume_refuses_changed_config(uninterrupted, tmp_path):
     assert r.returncode == 2 and "different config" in r.stderr
 
 
+def test_resume_refuses_another_jax_unless_allowed_and_records_it(uninterrupted, tmp_path):
+    import json
+    import shutil
+
+    import jax
+
+    full, _ = uninterrupted
+    run = tmp_path / "other-jax"
+    shutil.copytree(full, run)
+    meta = json.loads((run / "metadata.json").read_text())
+    meta["versions"]["jax"] = "0.0.1"
+    (run / "metadata.json").write_text(json.dumps(meta))
+    r = bnjax("resume", str(run), "--no-progress")
+    assert r.returncode == 2
+    assert f"was started with JAX 0.0.1; this is JAX {jax.__version__}" in r.stderr
+    assert "--allow-jax-change" in r.stderr
+    r = bnjax("resume", str(run), "--no-progress", "--allow-jax-change")
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((run / "metadata.json").read_text())
+    assert meta["jax_changes"] == [{"epoch": 12, "from": "0.0.1", "to": jax.__version__}]
+    r = bnjax("report", str(run))  # reading a run never needs its JAX
+    assert r.returncode == 0, r.stderr
+
+
 def test_run_refuses_bad_config_before_compute(tmp_path):
     cfg = tmp_path / "bad.toml"
     cfg.write_text('[experiment]\npreset = "paper"\n[network]\nbias = [1.5]\n')
