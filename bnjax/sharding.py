@@ -18,6 +18,25 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 AXIS = "replica"
 
 
+def _jax_0_11_partitioner() -> bool:
+    """JAX 0.11's Shardy partitioner crashes XLA's compiler (SIGSEGV) on the solver's tick
+    (`bnjax.dynamics2d`) under `per_device` with several devices: measured on 0.11.2, while
+    0.10.2 and 0.12.1 compile the same program. On 0.11 bnjax therefore lowers with the
+    GSPMD partitioner (`jax_use_shardy_partitioner = False`, for the whole process; set
+    BNJAX_SHARDY=1 to keep Shardy). Each device runs its own rows with no communication,
+    so the partitioner only places that program: the numbers are the same (the whole test
+    suite passes under 0.11.2 this way, README "Which JAX"). Returns whether it switched."""
+    import os
+
+    if not jax.__version__.startswith("0.11.") or os.environ.get("BNJAX_SHARDY") == "1":
+        return False
+    jax.config.update("jax_use_shardy_partitioner", False)
+    return True
+
+
+GSPMD_ON_0_11 = _jax_0_11_partitioner()
+
+
 def mesh() -> Mesh:
     """A 1-D mesh over this process's devices, axis name `AXIS` (under `jax.distributed`
     each process runs its own share of the replicas on its local devices alone; see

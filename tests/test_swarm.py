@@ -25,6 +25,8 @@ from bnjax.constants import FOOTBOT
 from bnjax.reference import ReferenceRobot
 from bnjax.reference_dynamics2d import ReferenceSwarm
 
+JAX_VERSION = tuple(int(x) for x in jax.__version__.split(".")[:2])
+
 ARENA = paper_arena()
 BOXES = reference.paper_boxes()
 R = FOOTBOT.radius
@@ -196,7 +198,18 @@ def test_fast_readings_equal_the_plain_form(readings_both, poses, shift, turn):
     grip = np.broadcast_to(np.float32([shift, -shift, turn]), (8, 3))
     fast, plain = (np.asarray(x) for x in readings_both(poses, grip))
     assume((plain > 0).any())  # some robot sees another (or an obstacle)
-    np.testing.assert_array_equal(fast, plain)
+    if JAX_VERSION >= (0, 12):
+        # JAX 0.12's XLA rounds the plain form differently inside this jit: a hit distance
+        # one ulp off in rare rays (0.08429786 against 0.084297866 m in the first case
+        # hypothesis found; the fast form is the value op by op, as under JAX 0.10 and 0.11,
+        # where the forms agree bit for bit). The optimised HLO is the same up to layouts,
+        # with no FMA (README, "Which JAX"). An ulp of b or c in t = -b - sqrt(b^2 - c)
+        # moves t by at most sqrt(a few ulp of b^2 <= 0.09) ~ 2e-4 m (a grazing ray), and
+        # a reading by at most 1.2x that: the bound below. A wrong mask or circle moves
+        # readings by more than 0.1.
+        np.testing.assert_allclose(fast, plain, rtol=0, atol=1e-3)
+    else:
+        np.testing.assert_array_equal(fast, plain)
 
 
 def test_gripper_circle_is_seen_and_a_ray_starting_inside_sees_nothing():
