@@ -209,7 +209,7 @@ def check_jax(out: Path, meta: dict, allow: bool = False) -> tuple[str, str] | N
     the record. A run's numbers are bit for bit those of one XLA: JAX 0.12's CPU sin and
     cos are correctly rounded where earlier versions called glibc's (they differ on about
     1% of float32 arguments), so a run continued under it would not equal an
-    uninterrupted one (README, "Determinism")."""
+    uninterrupted one (README, "Which JAX")."""
     import jax
 
     was = (meta.get("versions") or {}).get("jax")
