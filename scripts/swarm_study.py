@@ -146,6 +146,7 @@ def tables(s: Study, solver: Path | None) -> str:
             else:
                 vs.append("-")
         sig = sum(mwu(g[a], g[b]) < ALPHA for a, b in pairs)
+        tests += sum(CRITICAL not in (a, b) for a, b in pairs) if CRITICAL in g else len(pairs)  # the others were counted above
         out.append(f"| {mech} | {m} | {top} | {' | '.join(vs)} | {sig} |")
     out += ["", f"`+`: b = {CRITICAL} has the higher median, `-` the lower, `=` the same.", ""]
 

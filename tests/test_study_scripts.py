@@ -74,6 +74,9 @@ def test_swarm_study_units_pairs_and_check(swarm_run):
     # the same arenas under the two mechanisms: 0.05 apart, paired
     assert "| 4 | +0.050, p 0.062 | +0.050, p 0.062 |" in lines
     assert "M = 1, `inputs`: 9 of 10 robots" in text
+    # every test is counted once: 6 (mechanism, M) rows x C(2, 2) bias pairs, 4 (mechanism, bias) rows x
+    # (4 vs 2, 1 vs 2; no Friedman over two counts), 3 counts x 2 biases mechanism pairs
+    assert "Tests in these tables: 20 " in text
 
 
 def test_swarm_study_refuses_a_one_robot_run(tmp_path):
