@@ -150,6 +150,20 @@ def tables(s: Study, solver: Path | None) -> str:
         out.append(f"| {mech} | {m} | {top} | {' | '.join(vs)} | {sig} |")
     out += ["", f"`+`: b = {CRITICAL} has the higher median, `-` the lower, `=` the same.", ""]
 
+    out += ["### Every bias pair", "",
+            "Mann-Whitney U on arena means (the same tests as the count above), and the bias with the higher "
+            "median.", "",
+            "| mechanism | M | " + " | ".join(f"{a} vs {b}" for a, b in pairs) + " |",
+            "|---|---|" + "---|" * len(pairs)]
+    for mech, m in itertools.product(s.mechanisms, s.counts):
+        g = {b: s.arena_means((mech, m, b)) for b in s.biases}
+        cells = []
+        for a, b in pairs:
+            ma, mb = np.median(g[a]), np.median(g[b])
+            cells.append(f"{star(mwu(g[a], g[b]))} ({a if ma > mb else b if mb > ma else '='})")
+        out.append(f"| {mech} | {m} | {' | '.join(cells)} |")
+    out.append("")
+
     out += ["## The critical advantage against M", "",
             "Median of b = 0.79 minus the other bias's median (arena means), 95% bootstrap interval.", "",
             "| mechanism | other bias | " + " | ".join(f"M = {m}" for m in s.counts) + " |",

@@ -67,6 +67,7 @@ def test_swarm_study_units_pairs_and_check(swarm_run):
     assert "| inputs | 4 | 0.79 | 0.590 [0.58, 0.60] (0.00) | 0.590 (0.25) | 2 | 0.25 |" in lines
     # 0.79 against 0.21: every arena 0.5 higher; Mann-Whitney of 5 against 5, fully apart: p = 2 / 252
     assert "| inputs | 2 | 0.79 | + 0.0079* | 1 |" in lines
+    assert "| inputs | 2 | 0.0079* (0.79) |" in lines  # every bias pair: the one pair, and the higher median
     assert "| inputs | 0.21 | +0.500 [+0.47, +0.53] | +0.500 [+0.47, +0.53] | +0.500 [+0.47, +0.53] |" in lines
     # robots 0-1 lose exactly 0.04 from M = 2 to M = 4 in each of 5 arenas: Wilcoxon's exact p = 2 / 32
     row = next(x for x in lines if x.startswith("| inputs | 0.79 | 0.500"))
