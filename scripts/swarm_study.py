@@ -132,21 +132,22 @@ def tables(s: Study, solver: Path | None) -> str:
             "then how many of all bias pairs differ.", "",
             "| mechanism | M | highest median | " + " | ".join(f"{CRITICAL} vs {b}" for b in others) +
             f" | significant pairs of {len(pairs)} |", "|---|---|---|" + "---|" * len(others) + "---|"]
+    pair_p = {}  # (mechanism, M) -> {(a, b): Mann-Whitney p}, every bias pair tested once
     for mech, m in itertools.product(s.mechanisms, s.counts):
         g = {b: s.arena_means((mech, m, b)) for b in s.biases}
+        pv = pair_p[(mech, m)] = {(a, b): mwu(g[a], g[b]) for a, b in pairs}
+        tests += len(pairs)
         top = max(s.biases, key=lambda b: np.median(g[b]))
         vs = []
         for b in others:
             if CRITICAL in g:
-                p = mwu(g[CRITICAL], g[b])
-                tests += 1
+                p = pv[tuple(sorted((CRITICAL, b)))]
                 sign = "+" if np.median(g[CRITICAL]) > np.median(g[b]) else ("=" if np.median(g[CRITICAL]) ==
                                                                              np.median(g[b]) else "-")
                 vs.append(f"{sign} {star(p)}")
             else:
                 vs.append("-")
-        sig = sum(mwu(g[a], g[b]) < ALPHA for a, b in pairs)
-        tests += sum(CRITICAL not in (a, b) for a, b in pairs) if CRITICAL in g else len(pairs)  # the others were counted above
+        sig = sum(p < ALPHA for p in pv.values())
         out.append(f"| {mech} | {m} | {top} | {' | '.join(vs)} | {sig} |")
     out += ["", f"`+`: b = {CRITICAL} has the higher median, `-` the lower, `=` the same.", ""]
 
@@ -156,11 +157,9 @@ def tables(s: Study, solver: Path | None) -> str:
             "| mechanism | M | " + " | ".join(f"{a} vs {b}" for a, b in pairs) + " |",
             "|---|---|" + "---|" * len(pairs)]
     for mech, m in itertools.product(s.mechanisms, s.counts):
-        g = {b: s.arena_means((mech, m, b)) for b in s.biases}
-        cells = []
-        for a, b in pairs:
-            ma, mb = np.median(g[a]), np.median(g[b])
-            cells.append(f"{star(mwu(g[a], g[b]))} ({a if ma > mb else b if mb > ma else '='})")
+        g = {b: np.median(s.arena_means((mech, m, b))) for b in s.biases}
+        cells = [f"{star(pair_p[(mech, m)][(a, b)])} ({a if g[a] > g[b] else b if g[b] > g[a] else '='})"
+                 for a, b in pairs]
         out.append(f"| {mech} | {m} | {' | '.join(cells)} |")
     out.append("")
 
