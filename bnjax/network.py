@@ -198,6 +198,17 @@ def _table_index(v):
     return idx
 
 
+def _table_index_or(v):
+    """The same index as `_table_index`, as v[0] | v[1] << 1 | ... (the values are 0/1, so
+    the bits never carry and it equals the sum), masked to k bits. The mask changes no
+    value but tells LLVM the shift that follows is below the table's width, which drops
+    XLA's out-of-range-shift check from the loop."""
+    idx = v[0]
+    for j in range(1, v.shape[0]):
+        idx = idx | (v[j] << j)
+    return idx & ((1 << v.shape[0]) - 1)
+
+
 def update_plain(net: BooleanNetwork, x: jax.Array) -> jax.Array:
     """One synchronous update, the obvious way. x: uint8[n] node values (0/1) -> uint8[n]."""
     idx = _table_index(jnp.stack([x[net.inputs[:, j]] for j in range(net.k)]))
@@ -211,19 +222,33 @@ def _update(inputs_t, tables, x):
     return ((tables >> idx.astype(tables.dtype)) & 1).astype(jnp.uint8)
 
 
+#: A one-element gather from a flat operand (what `x.reshape(-1)[idx]` lowers to).
+_FLAT_GATHER = jax.lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,))
+
+
 @_update.def_vmap
 def _update_batched(axis_size, in_batched, inputs_t, tables, x):
     """Under vmap: one flat gather over the whole batch (node values of all robots laid
-    end to end, input indices offset by robot), in the planar [3, n] index layout. XLA's
-    CPU backend runs this ~1.7x faster than the batched gather vmap would emit, and the
-    planar layout another ~1.5x faster than [n, 3] (no stride-3 de-interleave).
+    end to end, input indices offset by robot), in the planar [3, n] index layout, with
+    uint32 indices. Measured on the CPU (issue 15, `scripts/update_cost.py`):
+    - the flat gather runs ~1.7x faster than the batched gather vmap would emit, and the
+      planar layout another ~1.5x faster than [n, 3] (no stride-3 de-interleave);
+    - unsigned indices make XLA's clamp of each gathered index one compare and move
+      instead of a sign test, compare and move, and the masked table index
+      (`_table_index_or`) drops the shift check: 21 instructions a node instead of 32,
+      about 15-25 % less time per node update at n = 1000.
     Integer-exact, so it agrees bit for bit with `update_plain` (tests/test_network.py)."""
     inputs_t, tables, x = (a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
                            for a, b in zip((inputs_t, tables, x), in_batched))
     n = x.shape[-1]
-    offset = (jnp.arange(axis_size, dtype=jnp.int32) * n)[:, None, None]
-    v = x.reshape(-1).at[inputs_t.astype(jnp.int32) + offset].get(mode="promise_in_bounds")  # [B, k, n]
-    idx = _table_index(jnp.swapaxes(v, 0, 1))
+    if axis_size * n >= 2**32:
+        raise ValueError(f"network.update: {axis_size} robots x {n} nodes do not fit uint32 gather indices; "
+                         "run fewer robots per device (run.block_robots)")
+    offset = (jnp.arange(axis_size, dtype=jnp.uint32) * n)[:, None, None]
+    flat = (inputs_t.astype(jnp.uint32) + offset)[..., None]
+    v = jax.lax.gather(x.reshape(-1), flat, _FLAT_GATHER, (1,),
+                       mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)  # [B, k, n]
+    idx = _table_index_or(jnp.swapaxes(v, 0, 1))
     return ((tables >> idx.astype(tables.dtype)) & 1).astype(jnp.uint8), True
 
 

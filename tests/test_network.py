@@ -137,10 +137,12 @@ def test_to_bnet():
     assert text[3] == "x2, 0"
 
 
-def test_batched_update_equals_plain_path():
-    """The flat-gather batching rule of `update` agrees exactly with the plain update."""
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 5])
+def test_batched_update_equals_plain_path(k):
+    """The flat-gather batching rule of `update` (uint32 indices, or-combined masked table
+    index) agrees exactly with the plain update, for every table width."""
     keys = jax.random.split(jax.random.key(3), 16)
-    nets = jax.vmap(lambda k: bn.random_network(k, 77, 0.5))(keys)
+    nets = jax.vmap(lambda key: bn.random_network(key, 77, 0.5, k=k))(keys)
     x = jax.random.bernoulli(jax.random.key(4), 0.5, (16, 77)).astype(jnp.uint8)
     fast = jax.jit(jax.vmap(bn.update))(nets, x)
     plain = jax.vmap(bn.update_plain)(nets, x)
