@@ -17,7 +17,7 @@ if _os.environ.get("BNJAX_CPU_FMA", "0") != "1" and "xla_cpu_max_isa" not in _os
 
 __version__ = "0.1.0"
 
-from bnjax import analysis, blocks, distributed, dynamics2d, export, swarm
+from bnjax import analysis, blocks, distributed, dynamics2d, export, swarm, threefry
 from bnjax.acceptance import Acceptance
 from bnjax.adaptation import Life, Trial, decide, epoch, init_life, live, live_batch, trial_params
 from bnjax.arena import Arena, box_depth, make_arena, paper_arena, with_circles
@@ -99,6 +99,7 @@ __all__ = [
     "save_network",
     "shard",
     "swarm",
+    "threefry",
     "tick",
     "to_bnet",
     "trial",

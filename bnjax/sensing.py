@@ -10,6 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from bnjax import threefry
 from bnjax.arena import Arena
 from bnjax.constants import FOOTBOT, FootBot
 
@@ -148,17 +149,21 @@ def add_noise(key: jax.Array, r: jax.Array, level) -> jax.Array:
 
 #: The noise streams (config `sensing.noise_stream`).
 #: "threefry": every tick, `jax.random.split` of the robot's key, then `add_noise` with
-#:   the subkey (JAX's uniform: 23 random mantissa bits a draw; 14 Threefry-2x32 blocks a
-#:   tick for 24 sensors). The stored results' stream, the default.
+#:   the subkey (JAX's uniform: 23 random mantissa bits a draw; in JAX's counter mode one
+#:   Threefry-2x32 block a draw, so 26 blocks a tick for 24 sensors, 2 of them the split's).
+#:   The stored results' stream, the default.
 #: "threefry16": every tick the same split, then 12 Threefry-2x32 words from the subkey
-#:   (6 blocks; 8 a tick with the split's) and two 16-bit draws from each word (its low,
+#:   (12 blocks; 14 a tick with the split's) and two 16-bit draws from each word (its low,
 #:   then its high half: draws 2i, 2i + 1), u = (h + 1/2) / 2^15 - 1, symmetric in
 #:   (-1, 1). The same generator (Threefry-2x32 with 20 rounds passes TestU01's BigCrush;
-#:   Salmon et al., SC 2011) at 8 blocks a tick instead of 14, with draws resolved to
+#:   Salmon et al., SC 2011) at 14 blocks a tick instead of 26, with draws resolved to
 #:   2^-15 of the noise half-width (3e-7 of a reading at noise 0.01). The halves come
 #:   from a bitcast, not a concatenation: joining the two halves with `concatenate` made
 #:   the whole n = 100 tick 2.6x slower on XLA's CPU backend. Measured in
 #:   scripts/benchmark.py (bnjax-threefry16). Opt-in: it changes every number.
+#: Both streams hash with `threefry` (the 20 rounds unrolled, the same bits as
+#: `jax.random`; JAX's own CPU lowering rolls them into a loop of separate kernels) when
+#: JAX is in its default counter mode, and with `jax.random` otherwise.
 NOISE_STREAMS = ("threefry", "threefry16")
 
 
@@ -166,17 +171,35 @@ def noise_step(key_data: jax.Array, r: jax.Array, level, stream: str = "threefry
     """One tick of a robot's noise stream: (the next key data uint32[2], the readings
     r float32[S] with uniform noise in [-level, level], clipped to [0, 1]).
 
-    stream (static): one of `NOISE_STREAMS`."""
+    stream (static): one of `NOISE_STREAMS`. The same numbers as `noise_step_plain`
+    (tests/test_threefry.py), from the unrolled hash of `bnjax.threefry`."""
+    if stream not in NOISE_STREAMS:
+        raise ValueError(f"noise stream {stream!r}: must be one of {', '.join(NOISE_STREAMS)}")
+    if not threefry.available():
+        return noise_step_plain(key_data, r, level, stream)
+    key, sub = threefry.split(key_data)
+    if stream == "threefry":
+        u = threefry.uniform(sub, r.shape, -1.0, 1.0)
+        return key, jnp.clip(r + level * u, 0.0, 1.0)
+    return key, jnp.clip(r + level * _u16(threefry.bits(sub, (r.shape[-1] + 1) // 2), r.shape[-1]), 0.0, 1.0)
+
+
+def _u16(w: jax.Array, s: int) -> jax.Array:
+    """s draws in (-1, 1) from the 16-bit halves of the words w (low half first)."""
+    h = jax.lax.bitcast_convert_type(w, jnp.uint16).reshape(-1)[:s]
+    return (h.astype(jnp.int32).astype(jnp.float32) + 0.5) * jnp.float32(1.0 / 32768) - 1.0  # < 2^16: exact
+
+
+def noise_step_plain(key_data: jax.Array, r: jax.Array, level, stream: str = "threefry") -> tuple[jax.Array, jax.Array]:
+    """`noise_step` through `jax.random` itself (split, uniform, bits): the plain path
+    the unrolled hash replaces, kept as its reference."""
     if stream not in NOISE_STREAMS:
         raise ValueError(f"noise stream {stream!r}: must be one of {', '.join(NOISE_STREAMS)}")
     key, sub = jax.random.split(jax.random.wrap_key_data(key_data))
     if stream == "threefry":
         return jax.random.key_data(key), add_noise(sub, r, level)
-    s = r.shape[-1]
-    w = jax.random.bits(sub, ((s + 1) // 2,), jnp.uint32)
-    h = jax.lax.bitcast_convert_type(w, jnp.uint16).reshape(-1)[:s]  # (low, high) half of each word
-    u = (h.astype(jnp.int32).astype(jnp.float32) + 0.5) * jnp.float32(1.0 / 32768) - 1.0  # < 2^16: exact
-    return jax.random.key_data(key), jnp.clip(r + level * u, 0.0, 1.0)
+    w = jax.random.bits(sub, ((r.shape[-1] + 1) // 2,), jnp.uint32)
+    return jax.random.key_data(key), jnp.clip(r + level * _u16(w, r.shape[-1]), 0.0, 1.0)
 
 
 def binarise(r: jax.Array, dual, bot: FootBot = FOOTBOT, threshold=None) -> jax.Array:

@@ -60,16 +60,19 @@ def sense_only(p, s, *_):
                        s.primed, s.key)
 
 
-def rng_only(p, s, *_):
-    key, sub = jax.random.split(jax.random.wrap_key_data(s.key))
-    u = jax.random.uniform(sub, (24,))
-    return robot.State(s.nodes, s.pos, s.pos_lo, s.heading + jnp.sum(u) * 1e-9, s.heading_lo, s.vel, s.wheels, s.bits,
-                       s.primed, jax.random.key_data(key))
+def rng_with(step):
+    def rng_only(p, s, *_):
+        key, u = step(s.key, jnp.full((24,), 0.5, jnp.float32), p.noise)
+        return robot.State(s.nodes, s.pos, s.pos_lo, s.heading + jnp.sum(u) * 1e-9, s.heading_lo, s.vel, s.wheels,
+                           s.bits, s.primed, key)
+    return rng_only
 
 
 res = {}
 for name, f in [("full tick (robot.rollout)", None), ("network (overwrite+update+command)", net_only), ("physics (10 substeps, near boxes)", phys_only),
-                ("sensing (24 rays x near boxes)", sense_only), ("noise RNG (split + 24 uniforms)", rng_only)]:
+                ("sensing (24 rays x near boxes)", sense_only),
+                ("noise (sensing.noise_step, unrolled hash)", rng_with(sensing.noise_step)),
+                ("noise (jax.random: rolled on the CPU)", rng_with(sensing.noise_step_plain))]:
     g = FULL if f is None else scan(f)
     out = g(params, states)
     jax.block_until_ready(out)
