@@ -40,18 +40,22 @@ def _rotl(x, d: int):
     return (x << np.uint32(d)) | (x >> np.uint32(32 - d))
 
 
-def hash2x32(k1, k2, x1, x2):
-    """Threefry-2x32 with 20 rounds of the counters (x1, x2) under the key (k1, k2); all
-    uint32, broadcast together. Returns the two output words, as `threefry2x32_p`."""
+def hash2x32(k1, k2, x1, x2, rounds: int = 20):
+    """Threefry-2x32 of the counters (x1, x2) under the key (k1, k2); all uint32,
+    broadcast together. Returns the two output words, as `threefry2x32_p` does for the
+    standard 20 rounds. rounds (static): a key injection after every 4 rounds and after
+    the last (13, the fewest Salmon et al. report passing BigCrush, is for experiments
+    such as scripts/rng_streams.py; nothing in bnjax draws with fewer than 20)."""
     ks = (k1, k2, k1 ^ k2 ^ np.uint32(PARITY))
     x1 = x1 + ks[0]
     x2 = x2 + ks[1]
-    for i in range(5):
-        for r in ROTATIONS[i % 2]:
-            x1 = x1 + x2
-            x2 = x1 ^ _rotl(x2, r)
-        x1 = x1 + ks[(i + 1) % 3]
-        x2 = x2 + ks[(i + 2) % 3] + np.uint32(i + 1)
+    for r in range(rounds):
+        x1 = x1 + x2
+        x2 = x1 ^ _rotl(x2, ROTATIONS[(r // 4) % 2][r % 4])
+        if r % 4 == 3 or r == rounds - 1:
+            i = r // 4 + 1
+            x1 = x1 + ks[i % 3]
+            x2 = x2 + ks[(i + 1) % 3] + np.uint32(i)
     return x1, x2
 
 

@@ -5,11 +5,14 @@ bnjax draws each robot's noise every tick as `split(key)` then `uniform(sub, (24
 script times, in one process, the same pattern for R robots over T ticks (vmapped, inside
 one `lax.scan`, as the kernel does):
 
-  threefry     the current path (JAX's threefry2x32, 20 rounds, its own CPU kernel);
+  threefry     `jax.random`'s split and uniform (threefry2x32, 20 rounds; on the CPU JAX
+               lowers the rounds as a rolled loop of separate kernels);
+  unrolled     the same draws, bit for bit, from `bnjax.threefry` (the 20 rounds written
+               out, fused with the rest; what `sensing.noise_step` runs);
   rbg          JAX's "rbg" implementation (XLA RngBitGenerator; split by threefry);
   unsafe_rbg   JAX's "unsafe_rbg" (RngBitGenerator for split too);
   ctr20, ctr13 a counter-based stream written in jnp: Threefry-2x32 with 20 rounds (checked
-               equal to JAX's) and with 13 rounds (the round count Salmon et al. 2011, SC'11,
+               equal to JAX's; `bnjax.threefry.hash2x32`) and with 13 rounds (the round count Salmon et al. 2011, SC'11,
                report as passing TestU01 BigCrush), keyed per robot, counter = tick*12 + j,
                no split at all.
 
@@ -28,25 +31,8 @@ import jax.extend.random as jrandom
 import jax.numpy as jnp
 import numpy as np
 
-ROT = [[13, 15, 26, 6], [17, 29, 16, 24]]
-
-
-def _rotl(x, r):
-    return (x << jnp.uint32(r)) | (x >> jnp.uint32(32 - r))
-
-
-def threefry2x32(k0, k1, x0, x1, rounds: int):
-    """Threefry-2x32 (Salmon et al. 2011) with `rounds` rounds, key injection every 4."""
-    ks = [k0, k1, k0 ^ k1 ^ jnp.uint32(0x1BD11BDA)]
-    x0, x1 = x0 + k0, x1 + k1
-    for r in range(rounds):
-        x0 = x0 + x1
-        x1 = _rotl(x1, ROT[(r // 4) % 2][r % 4]) ^ x0
-        if r % 4 == 3 or r == rounds - 1:
-            i = r // 4 + 1
-            x0, x1 = x0 + ks[i % 3], x1 + ks[(i + 1) % 3] + jnp.uint32(i)
-    return x0, x1
-
+from bnjax import threefry as tf
+from bnjax.threefry import hash2x32 as threefry2x32
 
 def _unit(bits):
     return jax.lax.bitcast_convert_type((bits >> jnp.uint32(9)) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
@@ -63,6 +49,9 @@ def make(kind: str, robots: int, ticks: int):
                 k, sub = jax.vmap(lambda x: jax.random.split(jax.random.wrap_key_data(x, impl=impl)))(d).T
                 u = jax.vmap(lambda s: jax.random.uniform(s, (24,), jnp.float32, -1.0, 1.0))(sub)
                 return jax.random.key_data(k), u.sum()
+            if kind == "unrolled":
+                k, sub = jax.vmap(tf.split)(d)
+                return k, jax.vmap(lambda s: tf.uniform(s, (24,), -1.0, 1.0))(sub).sum()
             ctr = t * 12 + jnp.arange(12, dtype=jnp.uint32)
             x0, x1 = threefry2x32(d[:, :1], d[:, 1:], ctr[None], ctr[None] ^ jnp.uint32(0x9E3779B9),
                                   20 if kind == "ctr20" else 13)
@@ -82,7 +71,7 @@ def main(argv=None) -> None:
     k, c = jnp.array([3, 7], jnp.uint32), jnp.arange(4, dtype=jnp.uint32)
     x0, x1 = threefry2x32(k[0], k[1], c[:2], c[2:], 20)
     assert np.array_equal(np.concatenate([x0, x1]), np.asarray(jrandom.threefry_2x32(k, c))), "ctr20 != JAX threefry"
-    kinds = ("threefry", "rbg", "unsafe_rbg", "ctr20", "ctr13")
+    kinds = ("threefry", "unrolled", "rbg", "unsafe_rbg", "ctr20", "ctr13")
     fns = {kd: make(kd, a.robots, a.ticks) for kd in kinds}
     for f, d in fns.values():
         jax.block_until_ready(f(d))

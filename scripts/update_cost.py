@@ -7,9 +7,14 @@ tick that dominates there (70 % of it, scripts/profile_tick.py): the synchronous
 of every node, scanned over TICKS ticks for ROBOTS random networks, one core, medians of
 5 runs side by side in one process. Variants (each checked bit for bit against bnjax's):
 
-- bnjax: `network.update` under vmap (planar uint16 indices, one flat gather, the batch
-  offset added inside the loop);
-- int32 hoisted: the flat int32 indices (offsets included) computed once outside the loop;
+- bnjax: `network.update` under vmap (planar uint16 indices, one flat gather with uint32
+  indices, the batch offset added inside the loop and hoisted out of it by XLA, the
+  table index or-combined and masked to k bits);
+- int32 hoisted: the flat int32 indices (offsets included) computed once outside the
+  loop, the table index a sum (`network.update` before issue 15's change);
+- uint32 unmasked: bnjax's uint32 indices with the sum index and no mask (the two halves
+  of that change, apart);
+- int32 masked: int32 indices with bnjax's or-combined, masked index;
 - or-combined: the table index as v0 | v1 << 1 | v2 << 2 instead of a sum;
 - int32 nodes: node values held as int32 instead of uint8;
 - interleaved: [n, 3] indices instead of planar [3, n];
@@ -63,6 +68,29 @@ def hoisted(planar, tables, x):
 
 
 @jax.jit
+def uint32_unmasked(planar, tables, x):
+    flat = (planar.astype(jnp.uint32) + offset.astype(jnp.uint32))[..., None]
+
+    def body(x):
+        v = jax.lax.gather(x.reshape(-1), flat, bn._FLAT_GATHER, (1,),
+                           mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+        return ((tables >> bn._table_index(jnp.swapaxes(v, 0, 1)).astype(tables.dtype)) & 1).astype(jnp.uint8)
+
+    return scan(body, x)
+
+
+@jax.jit
+def int32_masked(planar, tables, x):
+    flat = planar.astype(jnp.int32) + offset
+
+    def body(x):
+        v = x.reshape(-1).at[flat].get(mode="promise_in_bounds")
+        return ((tables >> bn._table_index_or(jnp.swapaxes(v, 0, 1)).astype(tables.dtype)) & 1).astype(jnp.uint8)
+
+    return scan(body, x)
+
+
+@jax.jit
 def or_combined(planar, tables, x):
     flat = planar.astype(jnp.int32) + offset
 
@@ -109,7 +137,8 @@ def timed(f, *args):
 def main():
     ref = np.asarray(plain(planar, tables, x0))
     rows = []
-    for name, f in [("bnjax (network.update)", plain), ("int32 hoisted", hoisted), ("or-combined", or_combined),
+    for name, f in [("bnjax (network.update)", plain), ("int32 hoisted", hoisted), ("uint32 unmasked", uint32_unmasked),
+                    ("int32 masked", int32_masked), ("or-combined", or_combined),
                     ("int32 nodes", int32_nodes), ("interleaved [n, 3]", interleaved)]:
         assert (np.asarray(f(planar, tables, x0)) == ref).all(), name
         rows.append((name, timed(f, planar, tables, x0)))
