@@ -207,7 +207,7 @@ def _write(rows, out: Path, grids=()) -> None:
     machine = _machine()
     lines = ["# Closed-loop benchmark", "", f"Machine: {machine}.", "",
              "Robot-steps per second (median of timed runs after a warm-up; each cell its own process). "
-             "`bnjax/numba` is the goal ratio (>= 0.5); `bnjax/numpy` compares with the one-robot NumPy reference.", "",
+             "`bnjax/numba` is the goal ratio (>= 1.0 in every cell, issue 15); `bnjax/numpy` compares with the one-robot NumPy reference.", "",
              "| n | R | numpy (1 robot) | numba | bnjax | bnjax (FMA on) | bnjax (threefry16) | bnjax/numba | "
              "threefry16/numba | bnjax/numpy | node-updates/s (bnjax) | bnjax block | compile bnjax (s) | "
              "peak MB bnjax | peak MB numba |",
