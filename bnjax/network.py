@@ -234,9 +234,10 @@ def _update_batched(axis_size, in_batched, inputs_t, tables, x):
     - the flat gather runs ~1.7x faster than the batched gather vmap would emit, and the
       planar layout another ~1.5x faster than [n, 3] (no stride-3 de-interleave);
     - unsigned indices make XLA's clamp of each gathered index one compare and move
-      instead of a sign test, compare and move, and the masked table index
-      (`_table_index_or`) drops the shift check: 21 instructions a node instead of 32,
-      about 15-25 % less time per node update at n = 1000.
+      instead of a sign test, compare and move: 21 instructions a node instead of 32,
+      1.87 -> 1.39 ns a node update on one core at n = 1000. The masked table index
+      (`_table_index_or`, which drops the shift check) gains 10 % on int32 indices and
+      nothing more on uint32; it is kept as the stated invariant.
     Integer-exact, so it agrees bit for bit with `update_plain` (tests/test_network.py)."""
     inputs_t, tables, x = (a if b else jnp.broadcast_to(a, (axis_size,) + a.shape)
                            for a, b in zip((inputs_t, tables, x), in_batched))

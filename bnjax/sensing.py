@@ -173,8 +173,7 @@ def noise_step(key_data: jax.Array, r: jax.Array, level, stream: str = "threefry
 
     stream (static): one of `NOISE_STREAMS`. The same numbers as `noise_step_plain`
     (tests/test_threefry.py), from the unrolled hash of `bnjax.threefry`."""
-    if stream not in NOISE_STREAMS:
-        raise ValueError(f"noise stream {stream!r}: must be one of {', '.join(NOISE_STREAMS)}")
+    _check_stream(stream)
     if not threefry.available():
         return noise_step_plain(key_data, r, level, stream)
     key, sub = threefry.split(key_data)
@@ -182,6 +181,11 @@ def noise_step(key_data: jax.Array, r: jax.Array, level, stream: str = "threefry
         u = threefry.uniform(sub, r.shape, -1.0, 1.0)
         return key, jnp.clip(r + level * u, 0.0, 1.0)
     return key, jnp.clip(r + level * _u16(threefry.bits(sub, (r.shape[-1] + 1) // 2), r.shape[-1]), 0.0, 1.0)
+
+
+def _check_stream(stream: str) -> None:
+    if stream not in NOISE_STREAMS:
+        raise ValueError(f"noise stream {stream!r}: must be one of {', '.join(NOISE_STREAMS)}")
 
 
 def _u16(w: jax.Array, s: int) -> jax.Array:
@@ -193,8 +197,7 @@ def _u16(w: jax.Array, s: int) -> jax.Array:
 def noise_step_plain(key_data: jax.Array, r: jax.Array, level, stream: str = "threefry") -> tuple[jax.Array, jax.Array]:
     """`noise_step` through `jax.random` itself (split, uniform, bits): the plain path
     the unrolled hash replaces, kept as its reference."""
-    if stream not in NOISE_STREAMS:
-        raise ValueError(f"noise stream {stream!r}: must be one of {', '.join(NOISE_STREAMS)}")
+    _check_stream(stream)
     key, sub = jax.random.split(jax.random.wrap_key_data(key_data))
     if stream == "threefry":
         return jax.random.key_data(key), add_noise(sub, r, level)

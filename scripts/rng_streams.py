@@ -34,6 +34,7 @@ import numpy as np
 from bnjax import threefry as tf
 from bnjax.threefry import hash2x32 as threefry2x32
 
+
 def _unit(bits):
     return jax.lax.bitcast_convert_type((bits >> jnp.uint32(9)) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
 

@@ -56,49 +56,31 @@ def plain(planar, tables, x):
     return scan(lambda x: jax.vmap(bn._update)(planar, tables, x), x)
 
 
-@jax.jit
-def hoisted(planar, tables, x):
-    flat = planar.astype(jnp.int32) + offset
-
-    def body(x):
-        v = x.reshape(-1).at[flat].get(mode="promise_in_bounds")
-        return ((tables >> bn._table_index(jnp.swapaxes(v, 0, 1)).astype(tables.dtype)) & 1).astype(jnp.uint8)
-
-    return scan(body, x)
+def _or_unmasked(v):
+    return v[0] | (v[1] << 1) | (v[2] << 2)
 
 
-@jax.jit
-def uint32_unmasked(planar, tables, x):
-    flat = (planar.astype(jnp.uint32) + offset.astype(jnp.uint32))[..., None]
+def flat_variant(index_dtype, table_index):
+    """The flat gather with the indices (offsets included) computed once outside the
+    loop as `index_dtype`, and the table index from `table_index` ([k, B, n] -> [B, n])."""
+    @jax.jit
+    def run(planar, tables, x):
+        flat = (planar.astype(index_dtype) + offset.astype(index_dtype))[..., None]
 
-    def body(x):
-        v = jax.lax.gather(x.reshape(-1), flat, bn._FLAT_GATHER, (1,),
-                           mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
-        return ((tables >> bn._table_index(jnp.swapaxes(v, 0, 1)).astype(tables.dtype)) & 1).astype(jnp.uint8)
+        def body(x):
+            v = jax.lax.gather(x.reshape(-1), flat, bn._FLAT_GATHER, (1,),
+                               mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+            return ((tables >> table_index(jnp.swapaxes(v, 0, 1)).astype(tables.dtype)) & 1).astype(jnp.uint8)
 
-    return scan(body, x)
+        return scan(body, x)
 
-
-@jax.jit
-def int32_masked(planar, tables, x):
-    flat = planar.astype(jnp.int32) + offset
-
-    def body(x):
-        v = x.reshape(-1).at[flat].get(mode="promise_in_bounds")
-        return ((tables >> bn._table_index_or(jnp.swapaxes(v, 0, 1)).astype(tables.dtype)) & 1).astype(jnp.uint8)
-
-    return scan(body, x)
+    return run
 
 
-@jax.jit
-def or_combined(planar, tables, x):
-    flat = planar.astype(jnp.int32) + offset
-
-    def body(x):
-        v = jnp.swapaxes(x.reshape(-1).at[flat].get(mode="promise_in_bounds"), 0, 1)
-        return ((tables >> (v[0] | (v[1] << 1) | (v[2] << 2))) & 1).astype(jnp.uint8)
-
-    return scan(body, x)
+hoisted = flat_variant(jnp.int32, bn._table_index)  # network.update before issue 15's change
+uint32_unmasked = flat_variant(jnp.uint32, bn._table_index)
+int32_masked = flat_variant(jnp.int32, bn._table_index_or)
+or_combined = flat_variant(jnp.int32, _or_unmasked)
 
 
 @jax.jit

@@ -73,6 +73,9 @@ def test_falls_back_to_jax_random_outside_counter_mode():
     kd, r = _kd(7), jnp.full((24,), 0.5, jnp.float32)
     with jax.threefry_partitionable(False):
         assert not threefry.available()
+        # the unrolled split is the counter-mode one, so without the fallback the keys would differ
+        assert not np.array_equal(np.asarray(threefry.split(kd)[0]),
+                                  np.asarray(sensing.noise_step_plain(kd, r, 0.01)[0]))
         for stream in sensing.NOISE_STREAMS:
             got, ref = sensing.noise_step(kd, r, 0.01, stream), sensing.noise_step_plain(kd, r, 0.01, stream)
             for a, b in zip(got, ref):
