@@ -44,6 +44,65 @@ class Arena:
     def num_circles(self) -> int:
         return self.circle_radius.shape[-1]
 
+    def culls(self, reach: float) -> bool:
+        """Whether `nearby` drops boxes for a tick of this `reach` (m): the culling data
+        exist, hold for `reach`, and keep fewer boxes than the arena has."""
+        k = self.cull_boxes
+        return bool(k) and k < self.num_boxes and reach <= self.cull_reach
+
+    def nearest(self, pos: jax.Array) -> jax.Array:
+        """int32[cull_boxes]: the indices of the `cull_boxes` boxes nearest `pos`
+        (float32[2], m), ascending (the arena's order); of boxes at equal distance the
+        lower index first. `nearest_plain` in the kernels' form (see `_nearest_slots`)."""
+        return jnp.stack(self._nearest_slots(pos))
+
+    def _nearest_slots(self, pos: jax.Array) -> list[jax.Array]:
+        """`nearest` as a list of int32 scalars, one a slot.
+
+        x and y are separate scalars and the boxes a Python loop, so under vmap every
+        distance, comparison and rank is a contiguous [B] vector operation: the repeated
+        argmin is a running strict minimum (the first index on ties, as argmin) and the
+        ascending order comes from each taken box's rank among the taken ones, without a
+        sort. The array form (`nearest_plain`) is a [B, nb, 2] clip and sum that XLA's
+        CPU backend hands to YNNPACK, then an argmin and a comparator sort: 41 % of a
+        physics tick on the Xeon (issue 15, `perf` and `jax.profiler`). Its squared
+        distances may round differently (YNNPACK's kernels ignore `--xla_cpu_max_isa`),
+        which can only swap the k-th and (k+1)-th boxes at equal distance to within
+        rounding; both then lie beyond a culled tick's reach (`cull_reach` holds at most
+        k boxes, and the reaches in use keep 1 cm from it), so no number changes."""
+        nb, k = self.num_boxes, self.cull_boxes
+        d2 = []
+        for j in range(nb):
+            dx = pos[0] - jnp.clip(pos[0], self.box_lo[j, 0], self.box_hi[j, 0])
+            dy = pos[1] - jnp.clip(pos[1], self.box_lo[j, 1], self.box_hi[j, 1])
+            d2.append(dx * dx + dy * dy)
+        taken = [jnp.asarray(False)] * nb
+        for _ in range(k):  # the nearest box not taken yet
+            best_d, best_i = jnp.where(taken[0], jnp.inf, d2[0]), jnp.int32(0)
+            for j in range(1, nb):
+                dj = jnp.where(taken[j], jnp.inf, d2[j])
+                better = dj < best_d
+                best_d, best_i = jnp.where(better, dj, best_d), jnp.where(better, jnp.int32(j), best_i)
+            taken = [t | (best_i == j) for j, t in enumerate(taken)]
+        slots, rank = [jnp.int32(0)] * k, jnp.int32(0)
+        for j in range(nb):  # slot s holds the taken box of rank s
+            slots = [jnp.where(taken[j] & (rank == s), jnp.int32(j), i) for s, i in enumerate(slots)]
+            rank = rank + taken[j].astype(jnp.int32)
+        return slots
+
+    def nearest_plain(self, pos: jax.Array) -> jax.Array:
+        """`nearest` in its array form: repeated argmin of the squared distances, sorted."""
+        closest = jnp.clip(pos, self.box_lo, self.box_hi)
+        diff = pos - closest
+        d2 = jnp.sum(diff * diff, axis=-1)
+        ids = jnp.arange(self.num_boxes)
+        picked = []
+        for _ in range(self.cull_boxes):  # k smallest distances by repeated argmin (k is tiny)
+            i = jnp.argmin(d2)
+            picked.append(i)
+            d2 = jnp.where(ids == i, jnp.inf, d2)
+        return jnp.sort(jnp.stack(picked)).astype(jnp.int32)
+
     def nearby(self, pos: jax.Array, reach: float) -> Arena:
         """The arena reduced to the boxes that can matter within `reach` (m) of `pos`.
 
@@ -57,19 +116,25 @@ class Arena:
           pos: float32[2] a point (the robot's centre at the start of a tick).
           reach: static bound (m) on how far from `pos` anything in the tick can reach.
         """
-        k = self.cull_boxes
-        if not k or k >= self.num_boxes or reach > self.cull_reach:
+        if not self.culls(reach):
             return self
-        closest = jnp.clip(pos, self.box_lo, self.box_hi)
-        diff = pos - closest
-        d2 = jnp.sum(diff * diff, axis=-1)
-        ids = jnp.arange(self.num_boxes)
-        picked = []
-        for _ in range(k):  # k smallest distances by repeated argmin (k is tiny)
-            i = jnp.argmin(d2)
-            picked.append(i)
-            d2 = jnp.where(ids == i, jnp.inf, d2)
-        idx = jnp.sort(jnp.stack(picked))
+        # One scalar gather a slot and coordinate: under vmap each is a contiguous [B]
+        # vector that the physics and sensing kernels read directly. Measured on the
+        # n = 100 tick (one core, 1000 robots; ns a robot-tick): 870-890 with
+        # `nearby_plain`, 750-800 so, 1055 with one gather of [k] indices (a [B, k, 2]
+        # operand that every consumer re-reads with stride), 820 with one gather of a
+        # corner pair a slot; a select chain over the boxes instead of a gather made
+        # the physics alone 2.6x slower (XLA recomputes it in every consumer).
+        idx = self._nearest_slots(pos)
+        lo = jnp.stack([jnp.stack([self.box_lo[i, 0], self.box_lo[i, 1]]) for i in idx])
+        hi = jnp.stack([jnp.stack([self.box_hi[i, 0], self.box_hi[i, 1]]) for i in idx])
+        return Arena(lo, hi, self.circle_centre, self.circle_radius)
+
+    def nearby_plain(self, pos: jax.Array, reach: float) -> Arena:
+        """`nearby` on `nearest_plain` (the specification the kernel form is tested against)."""
+        if not self.culls(reach):
+            return self
+        idx = self.nearest_plain(pos)
         return Arena(self.box_lo[idx], self.box_hi[idx], self.circle_centre, self.circle_radius)
 
 

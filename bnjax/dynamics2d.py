@@ -376,18 +376,9 @@ def nearest_boxes(pos: jax.Array, arena: Arena, reach: float) -> jax.Array | Non
     `arena.cull_boxes` boxes nearest its centre, which hold every box within `reach` when
     `reach <= arena.cull_reach` (exact culling, as `Arena.nearby`); None when the arena
     has no culling data, culling would keep every box, or `reach` is too long."""
-    k = arena.cull_boxes
-    if not k or k >= arena.num_boxes or reach > arena.cull_reach:
+    if not arena.culls(reach):
         return None
-    diff = pos[:, None, :] - jnp.clip(pos[:, None, :], arena.box_lo[None], arena.box_hi[None])
-    d2 = jnp.sum(diff * diff, axis=-1)  # [M, nb]
-    ids = jnp.arange(arena.num_boxes)
-    picked = []
-    for _ in range(k):
-        i = jnp.argmin(d2, axis=1)
-        picked.append(i)
-        d2 = jnp.where(ids[None] == i[:, None], jnp.inf, d2)
-    return jnp.sort(jnp.stack(picked, axis=1), axis=1).astype(jnp.int32)
+    return jax.vmap(arena.nearest)(pos)
 
 
 # --------------------------------------------------------------------------- the tick

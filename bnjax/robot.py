@@ -352,6 +352,10 @@ def _move_and_sense(params: Params, state: State, widx, inputs_t, bot: FootBot):
         pos, pos_lo, heading, heading_lo, vel = physics.physics_tick(
             state.pos, state.pos_lo, state.heading, state.heading_lo, state.vel, wheels, arena, bot, params.wheel_speed
         )
+    # The pose once in memory: without the barrier XLA fuses the last substep into the
+    # [S]-wide sensing kernel and computes it once a ray (n = 100 tick 784 -> 754 ns a
+    # robot-tick, one core, 250 robots). Values are unchanged.
+    pos, heading = jax.lax.optimization_barrier((pos, heading))
     key, r = sensing.noise_step(state.key, sensing.readings(pos, heading, arena, bot), params.noise,
                                 params.noise_stream)
     fields = (nodes, pos, pos_lo, heading, heading_lo, vel, wheels, state.bits, jnp.asarray(True), key)

@@ -86,6 +86,49 @@ def test_nearby_keeps_the_near_boxes_in_arena_order():
     assert paper_arena(cull_reach=0.0).nearby(jnp.zeros(2), 0.1).num_boxes == 5
 
 
+_NEAREST = jax.jit(jax.vmap(PAPER.nearest))
+_NEAREST_PLAIN = jax.jit(jax.vmap(PAPER.nearest_plain))
+
+
+def _box_distances(pos):
+    """float64[P, nb] exact distances from points to the paper arena's boxes (NumPy)."""
+    lo, hi = np.asarray(PAPER.box_lo, np.float64), np.asarray(PAPER.box_hi, np.float64)
+    p = np.asarray(pos, np.float64)[:, None]
+    return np.linalg.norm(p - np.clip(p, lo, hi), axis=-1)
+
+
+def test_nearest_takes_the_nearest_boxes_in_arena_order_first_index_on_ties():
+    pos = jnp.array([[0.0, 0.0], [1.3, 1.35], [-1.3, -1.35], [0.0, 1.0], [1.0, 0.0],
+                     [0.9, 0.9], [-0.8, 0.8]], jnp.float32)
+    # (0, 0) lies inside the central box (4) and 1.4 m from each wall: the first wall wins;
+    # (-0.8, 0.8) is 0.65 m from walls 1 and 2 alike, nearer the box: wall 1 wins
+    expected = [[0, 4], [0, 2], [1, 3], [2, 4], [0, 4], [0, 2], [1, 4]]
+    np.testing.assert_array_equal(np.asarray(_NEAREST(pos)), expected)
+    np.testing.assert_array_equal(np.asarray(_NEAREST_PLAIN(pos)), expected)
+    assert _NEAREST(pos).dtype == jnp.int32
+
+
+@settings(max_examples=150, deadline=None)
+@given(points=st.lists(st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)), min_size=1, max_size=8))
+def test_nearest_equals_plain_form(points):
+    """The kernels' form against the array form (argmin, sort), batched as the tick runs
+    it, wherever the 2nd and 3rd nearest boxes are not tied to within rounding (a tie
+    there decides between two boxes beyond the reach, where the forms may round apart)."""
+    pos = jnp.array(points, jnp.float32)
+    d = np.sort(_box_distances(pos), axis=1)
+    keep = d[:, 2] - d[:, 1] > 1e-5
+    if keep.any():
+        np.testing.assert_array_equal(np.asarray(_NEAREST(pos))[keep], np.asarray(_NEAREST_PLAIN(pos))[keep])
+
+
+@given(x=st.floats(-1.5, 1.5), y=st.floats(-1.5, 1.5))
+@settings(max_examples=100, deadline=None)
+def test_nearby_holds_every_box_within_the_culling_reach(x, y):
+    near = set(np.asarray(_NEAREST(jnp.array([[x, y]], jnp.float32)))[0].tolist())
+    within = set(np.flatnonzero(_box_distances(np.array([[x, y]]))[0] <= PAPER.cull_reach).tolist())
+    assert within <= near
+
+
 @jax.jit
 def _tick_parts(arena, pos, head, vel, wheels, key):
     """One tick's physics and readings with the arena culled and whole."""
