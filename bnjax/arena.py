@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from bnjax.network import _sorted
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -59,36 +61,36 @@ class Arena:
     def _nearest_slots(self, pos: jax.Array) -> list[jax.Array]:
         """`nearest` as a list of int32 scalars, one a slot.
 
-        x and y are separate scalars and the boxes a Python loop, so under vmap every
-        distance, comparison and rank is a contiguous [B] vector operation: the repeated
-        argmin is a running strict minimum (the first index on ties, as argmin) and the
-        ascending order comes from each taken box's rank among the taken ones, without a
-        sort. The array form (`nearest_plain`) is a [B, nb, 2] clip and sum that XLA's
-        CPU backend hands to YNNPACK, then an argmin and a comparator sort: 41 % of a
-        physics tick on the Xeon (issue 15, `perf` and `jax.profiler`). Its squared
-        distances may round differently (YNNPACK's kernels ignore `--xla_cpu_max_isa`),
-        which can only swap the k-th and (k+1)-th boxes at equal distance to within
-        rounding; both then lie beyond a culled tick's reach (`cull_reach` holds at most
-        k boxes, and the reaches in use keep 1 cm from it), so no number changes."""
-        nb, k = self.num_boxes, self.cull_boxes
+        The squared distances come from separate x and y scalars and a Python loop over
+        the boxes (under vmap, contiguous [B] vector operations); the k nearest by
+        repeated argmin (a reduction, so XLA computes the distances once into it); their
+        ascending order by a min/max sorting network. The array form (`nearest_plain`)
+        computes the distances as a [B, nb, 2] clip and sum that XLA's CPU backend hands
+        to YNNPACK, and orders the indices with a comparator sort: together 41 % of a
+        physics tick on the Xeon (issue 15, `perf` and `jax.profiler`). Alone, as
+        `scripts/profile_tick.py` times them, this form takes 16 ns a robot-tick on one
+        core against 126 for the array form; a form without reductions (a running
+        minimum and ranks) took 248, as XLA recomputed it inside each of the 4k gathers
+        that `nearby` feeds.
+
+        The squared distances may round differently from the array form's (YNNPACK's
+        kernels ignore `--xla_cpu_max_isa`). That can only swap the k-th and (k+1)-th
+        boxes at equal distance to within rounding; both then lie beyond a culled
+        tick's reach (`cull_reach` holds at most k boxes, and the reaches in use keep
+        1 cm from it), so no number changes."""
         d2 = []
-        for j in range(nb):
+        for j in range(self.num_boxes):
             dx = pos[0] - jnp.clip(pos[0], self.box_lo[j, 0], self.box_hi[j, 0])
             dy = pos[1] - jnp.clip(pos[1], self.box_lo[j, 1], self.box_hi[j, 1])
             d2.append(dx * dx + dy * dy)
-        taken = [jnp.asarray(False)] * nb
-        for _ in range(k):  # the nearest box not taken yet
-            best_d, best_i = jnp.where(taken[0], jnp.inf, d2[0]), jnp.int32(0)
-            for j in range(1, nb):
-                dj = jnp.where(taken[j], jnp.inf, d2[j])
-                better = dj < best_d
-                best_d, best_i = jnp.where(better, dj, best_d), jnp.where(better, jnp.int32(j), best_i)
-            taken = [t | (best_i == j) for j, t in enumerate(taken)]
-        slots, rank = [jnp.int32(0)] * k, jnp.int32(0)
-        for j in range(nb):  # slot s holds the taken box of rank s
-            slots = [jnp.where(taken[j] & (rank == s), jnp.int32(j), i) for s, i in enumerate(slots)]
-            rank = rank + taken[j].astype(jnp.int32)
-        return slots
+        d2 = jnp.stack(d2)
+        ids = jnp.arange(self.num_boxes)
+        picked = []
+        for _ in range(self.cull_boxes):
+            i = jnp.argmin(d2).astype(jnp.int32)  # the first of equal minima
+            picked.append(i)
+            d2 = jnp.where(ids == i, jnp.inf, d2)
+        return _sorted(picked)
 
     def nearest_plain(self, pos: jax.Array) -> jax.Array:
         """`nearest` in its array form: repeated argmin of the squared distances, sorted."""
@@ -121,10 +123,10 @@ class Arena:
         # One scalar gather a slot and coordinate: under vmap each is a contiguous [B]
         # vector that the physics and sensing kernels read directly. Measured on the
         # n = 100 tick (one core, 1000 robots; ns a robot-tick): 870-890 with
-        # `nearby_plain`, 750-800 so, 1055 with one gather of [k] indices (a [B, k, 2]
-        # operand that every consumer re-reads with stride), 820 with one gather of a
-        # corner pair a slot; a select chain over the boxes instead of a gather made
-        # the physics alone 2.6x slower (XLA recomputes it in every consumer).
+        # `nearby_plain`, 720-750 so; 1055 with one gather of the [k] indices (a
+        # [B, k, 2] operand every consumer re-reads with a stride), 820 with one gather
+        # of a corner pair a slot; a select chain over the boxes instead of a gather
+        # made the physics alone 2.6x slower (XLA recomputes it in every consumer).
         idx = self._nearest_slots(pos)
         lo = jnp.stack([jnp.stack([self.box_lo[i, 0], self.box_lo[i, 1]]) for i in idx])
         hi = jnp.stack([jnp.stack([self.box_hi[i, 0], self.box_hi[i, 1]]) for i in idx])

@@ -353,8 +353,8 @@ def _move_and_sense(params: Params, state: State, widx, inputs_t, bot: FootBot):
             state.pos, state.pos_lo, state.heading, state.heading_lo, state.vel, wheels, arena, bot, params.wheel_speed
         )
     # The pose once in memory: without the barrier XLA fuses the last substep into the
-    # [S]-wide sensing kernel and computes it once a ray (n = 100 tick 784 -> 754 ns a
-    # robot-tick, one core, 250 robots). Values are unchanged.
+    # [S]-wide sensing kernel and computes it once a ray (n = 100 tick 757-774 -> 720 ns
+    # a robot-tick, one core, 250 robots). Values are unchanged.
     pos, heading = jax.lax.optimization_barrier((pos, heading))
     key, r = sensing.noise_step(state.key, sensing.readings(pos, heading, arena, bot), params.noise,
                                 params.noise_stream)

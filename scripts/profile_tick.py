@@ -60,6 +60,15 @@ def sense_only(p, s, *_):
                        s.primed, s.key)
 
 
+def near_with(name):
+    def near_only(p, s, *_):
+        a = getattr(p.arena, name)(s.pos, robot.tick_reach())
+        bump = (jnp.sum(a.box_lo) + jnp.sum(a.box_hi)) * 1e-12  # the next tick's boxes depend on these
+        return robot.State(s.nodes, s.pos + bump, s.pos_lo, s.heading, s.heading_lo, s.vel, s.wheels, s.bits,
+                           s.primed, s.key)
+    return near_only
+
+
 def rng_with(step):
     def rng_only(p, s, *_):
         key, u = step(s.key, jnp.full((24,), 0.5, jnp.float32), p.noise)
@@ -71,6 +80,8 @@ def rng_with(step):
 res = {}
 for name, f in [("full tick (robot.rollout)", None), ("network (overwrite+update+command)", net_only), ("physics (10 substeps, near boxes)", phys_only),
                 ("sensing (24 rays x near boxes)", sense_only),
+                ("near boxes (Arena.nearby)", near_with("nearby")),
+                ("near boxes (nearby_plain: YNNPACK, sort)", near_with("nearby_plain")),
                 ("noise (sensing.noise_step, unrolled hash)", rng_with(sensing.noise_step)),
                 ("noise (jax.random: rolled on the CPU)", rng_with(sensing.noise_step_plain))]:
     g = FULL if f is None else scan(f)
