@@ -83,27 +83,23 @@ class Arena:
             dx = pos[0] - jnp.clip(pos[0], self.box_lo[j, 0], self.box_hi[j, 0])
             dy = pos[1] - jnp.clip(pos[1], self.box_lo[j, 1], self.box_hi[j, 1])
             d2.append(dx * dx + dy * dy)
-        d2 = jnp.stack(d2)
+        return _sorted(self._k_smallest(jnp.stack(d2)))
+
+    def _k_smallest(self, d2: jax.Array) -> list[jax.Array]:
+        """The indices (int32 scalars, nearest first) of the `cull_boxes` smallest of the
+        squared distances d2 float32[nb], by repeated argmin: the first of equal minima."""
         ids = jnp.arange(self.num_boxes)
         picked = []
         for _ in range(self.cull_boxes):
-            i = jnp.argmin(d2).astype(jnp.int32)  # the first of equal minima
+            i = jnp.argmin(d2).astype(jnp.int32)
             picked.append(i)
             d2 = jnp.where(ids == i, jnp.inf, d2)
-        return _sorted(picked)
+        return picked
 
     def nearest_plain(self, pos: jax.Array) -> jax.Array:
         """`nearest` in its array form: repeated argmin of the squared distances, sorted."""
-        closest = jnp.clip(pos, self.box_lo, self.box_hi)
-        diff = pos - closest
-        d2 = jnp.sum(diff * diff, axis=-1)
-        ids = jnp.arange(self.num_boxes)
-        picked = []
-        for _ in range(self.cull_boxes):  # k smallest distances by repeated argmin (k is tiny)
-            i = jnp.argmin(d2)
-            picked.append(i)
-            d2 = jnp.where(ids == i, jnp.inf, d2)
-        return jnp.sort(jnp.stack(picked)).astype(jnp.int32)
+        diff = pos - jnp.clip(pos, self.box_lo, self.box_hi)
+        return jnp.sort(jnp.stack(self._k_smallest(jnp.sum(diff * diff, axis=-1))))
 
     def nearby(self, pos: jax.Array, reach: float) -> Arena:
         """The arena reduced to the boxes that can matter within `reach` (m) of `pos`.

@@ -100,7 +100,7 @@ def _box_distances(pos):
 def test_nearest_takes_the_nearest_boxes_in_arena_order_first_index_on_ties():
     pos = jnp.array([[0.0, 0.0], [1.3, 1.35], [-1.3, -1.35], [0.0, 1.0], [1.0, 0.0],
                      [0.9, 0.9], [-0.8, 0.8]], jnp.float32)
-    # (0, 0) lies inside the central box (4) and 1.4 m from each wall: the first wall wins;
+    # (0, 0) lies inside the central box (4) and 1.45 m from each wall's inner face: the first wall wins;
     # (-0.8, 0.8) is 0.65 m from walls 1 and 2 alike, nearer the box: wall 1 wins
     expected = [[0, 4], [0, 2], [1, 3], [2, 4], [0, 4], [0, 2], [1, 4]]
     np.testing.assert_array_equal(np.asarray(_NEAREST(pos)), expected)
@@ -123,7 +123,7 @@ def test_nearest_equals_plain_form(points):
 
 @given(x=st.floats(-1.5, 1.5), y=st.floats(-1.5, 1.5))
 @settings(max_examples=100, deadline=None)
-def test_nearby_holds_every_box_within_the_culling_reach(x, y):
+def test_nearest_holds_every_box_within_the_culling_reach(x, y):
     near = set(np.asarray(_NEAREST(jnp.array([[x, y]], jnp.float32)))[0].tolist())
     within = set(np.flatnonzero(_box_distances(np.array([[x, y]]))[0] <= PAPER.cull_reach).tolist())
     assert within <= near
