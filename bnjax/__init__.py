@@ -30,7 +30,8 @@ from bnjax.network import BooleanNetwork, load_network, random_network, save_net
 from bnjax.physics import physics_tick
 from bnjax.protocol import Protocol
 from bnjax.robot import START_POSE, Params, SolverState, State, Tick, init_state, make_params, rollout, tick, trial
-from bnjax.sensing import NOISE_STREAMS, add_noise, binarise, hit_distances, noise_step, ray_box, ray_circle, readings
+from bnjax.sensing import (NOISE_STREAMS, add_noise, binarise, hit_distances, noise_from_words, noise_step, noise_words,
+                            ray_box, ray_circle, readings)
 from bnjax.sharding import per_device, shard
 from bnjax.swarm import SwarmLife, SwarmState, SwarmTrial
 
@@ -84,6 +85,8 @@ __all__ = [
     "make_batch",
     "make_params",
     "noise_step",
+    "noise_words",
+    "noise_from_words",
     "paper_arena",
     "per_device",
     "physics_tick",

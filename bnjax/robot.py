@@ -37,7 +37,7 @@ import numpy as np
 
 from bnjax import dynamics2d
 from bnjax import network as bn
-from bnjax import physics, sensing
+from bnjax import physics, sensing, threefry
 from bnjax.arena import Arena
 from bnjax.constants import FOOTBOT, FootBot
 from bnjax.network import BooleanNetwork
@@ -336,9 +336,12 @@ def _solver_tick(params: Params, state: SolverState, wheels: jax.Array, bot: Foo
     return _stored_world(world)
 
 
-def _move_and_sense(params: Params, state: State, widx, inputs_t, bot: FootBot):
+def _move_and_sense(params: Params, state: State, widx, inputs_t, bot: FootBot, words=None):
     """Steps 1-3 of a tick, without binarising: (state still holding the old bits, the
-    noisy readings float32[S] at the new pose)."""
+    noisy readings float32[S] at the new pose).
+
+    words: this tick's noise words, `sensing.noise_words(state.key, S, stream)[1]`, when a
+    loop drew them ahead (the same numbers; None draws them here)."""
     nodes, wheels = control(params, state, widx, inputs_t)
     world = None
     if isinstance(state, SolverState):
@@ -356,8 +359,11 @@ def _move_and_sense(params: Params, state: State, widx, inputs_t, bot: FootBot):
     # [S]-wide sensing kernel and computes it once a ray (n = 100 tick 757-774 -> 720 ns
     # a robot-tick, one core, 250 robots). Values are unchanged.
     pos, heading = jax.lax.optimization_barrier((pos, heading))
-    key, r = sensing.noise_step(state.key, sensing.readings(pos, heading, arena, bot), params.noise,
-                                params.noise_stream)
+    r = sensing.readings(pos, heading, arena, bot)
+    if words is None:
+        key, r = sensing.noise_step(state.key, r, params.noise, params.noise_stream)
+    else:
+        key, r = threefry.split(state.key)[0], sensing.noise_from_words(words, r, params.noise, params.noise_stream)
     fields = (nodes, pos, pos_lo, heading, heading_lo, vel, wheels, state.bits, jnp.asarray(True), key)
     new = State(*fields) if world is None else SolverState(*fields, world)
     return new, r
@@ -462,16 +468,25 @@ def _rollout(params: Params, state: State, ticks: int, record: bool = False, bot
     # the fitness consumed it in the iteration that made it, XLA's CPU fusion recomputed
     # the whole sensing inside each consumer (~1.5x slower at n = 100). The same
     # operations in the same order: equal bit for bit to the `tick` loop (tests).
+    # The noise's random words are drawn one iteration ahead and carried too, for the same
+    # reason: drawn in the iteration that used them, XLA fused the hash into the sensing
+    # kernel (scalar, for its sines) and split the key again for every ray.
+    ahead = threefry.available()
+    s = state.bits.shape[-1]
+
     def fast_body(carry, t):
-        st, r_prev, fsum = carry
+        st, r_prev, fsum, words = carry
         first = t == 0
         bits = jnp.where(first, st.bits, sensing.binarise(r_prev, params.dual, bot, params.threshold))
         fsum = fsum + jnp.where(first, 0.0, fitness_term(r_prev, st.wheels, params.saturation))
-        st, r = _move_and_sense(params, dataclasses.replace(st, bits=bits), widx, inputs_t, bot)
-        return (st, r, fsum), None
+        st, r = _move_and_sense(params, dataclasses.replace(st, bits=bits), widx, inputs_t, bot, words)
+        if ahead:
+            words = sensing.noise_words(st.key, s, params.noise_stream)[1]
+        return (st, r, fsum, words), None
 
     r0 = jnp.zeros(state.bits.shape, jnp.float32)
-    (state, r, fsum), _ = jax.lax.scan(fast_body, (state, r0, jnp.float32(0.0)), jnp.arange(ticks))
+    w0 = sensing.noise_words(state.key, s, params.noise_stream)[1] if ahead else None
+    (state, r, fsum, _), _ = jax.lax.scan(fast_body, (state, r0, jnp.float32(0.0), w0), jnp.arange(ticks))
     fsum = fsum + fitness_term(r, state.wheels, params.saturation)
     state = dataclasses.replace(state, bits=sensing.binarise(r, params.dual, bot, params.threshold))
     return state, fsum / ticks, None

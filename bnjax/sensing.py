@@ -176,11 +176,28 @@ def noise_step(key_data: jax.Array, r: jax.Array, level, stream: str = "threefry
     _check_stream(stream)
     if not threefry.available():
         return noise_step_plain(key_data, r, level, stream)
+    key, words = noise_words(key_data, r.shape[-1], stream)
+    return key, noise_from_words(words, r, level, stream)
+
+
+def noise_words(key_data: jax.Array, s: int, stream: str = "threefry") -> tuple[jax.Array, jax.Array]:
+    """The random words of one tick's noise on s readings: (the next key data uint32[2],
+    uint32[s] for "threefry", uint32[ceil(s / 2)] for "threefry16"). `noise_step` is
+    `noise_from_words` of these. Needs `threefry.available()` (JAX's default counter mode).
+
+    Drawing a tick's words apart from the readings lets a loop draw them one iteration
+    ahead (`robot.rollout` does): XLA's CPU fusion otherwise computes the hash inside the
+    sensing kernel, once a ray and with the key split again for every ray."""
+    _check_stream(stream)
     key, sub = threefry.split(key_data)
+    return key, threefry.bits(sub, s if stream == "threefry" else (s + 1) // 2)
+
+
+def noise_from_words(words: jax.Array, r: jax.Array, level, stream: str = "threefry") -> jax.Array:
+    """float32[S]: the readings r with the noise of `noise_words`'s words, clipped to [0, 1]."""
     if stream == "threefry":
-        u = threefry.uniform(sub, r.shape, -1.0, 1.0)
-        return key, jnp.clip(r + level * u, 0.0, 1.0)
-    return key, jnp.clip(r + level * _u16(threefry.bits(sub, (r.shape[-1] + 1) // 2), r.shape[-1]), 0.0, 1.0)
+        return jnp.clip(r + level * threefry.uniform_from_bits(words, r.shape, -1.0, 1.0), 0.0, 1.0)
+    return jnp.clip(r + level * _u16(words, r.shape[-1]), 0.0, 1.0)
 
 
 def _check_stream(stream: str) -> None:

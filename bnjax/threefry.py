@@ -80,10 +80,15 @@ def bits(key: jax.Array, m: int) -> jax.Array:
 def uniform(key: jax.Array, shape: tuple[int, ...], minval=0.0, maxval=1.0) -> jax.Array:
     """float32[shape]: `jax.random.uniform(key, shape, jnp.float32, minval, maxval)` (23
     random mantissa bits a draw: [1, 2) minus 1, scaled, then at least minval)."""
-    m = int(np.prod(shape))
-    f = jax.lax.bitcast_convert_type((bits(key, m) >> np.uint32(9)) | np.uint32(0x3F800000), jnp.float32) - 1.0
+    return uniform_from_bits(bits(key, int(np.prod(shape))), shape, minval, maxval)
+
+
+def uniform_from_bits(b: jax.Array, shape: tuple[int, ...], minval=0.0, maxval=1.0) -> jax.Array:
+    """float32[shape] from uint32[prod(shape)] words `b`, as `jax.random.uniform` turns its
+    bits into floats: `uniform(key, ...)` is `uniform_from_bits(bits(key, m), ...)`."""
+    f = jax.lax.bitcast_convert_type((b >> np.uint32(9)) | np.uint32(0x3F800000), jnp.float32) - 1.0
     lo, hi = jnp.float32(minval), jnp.float32(maxval)
     return jnp.maximum(lo, (f * (hi - lo) + lo).reshape(shape))
 
 
-__all__ = ["ROTATIONS", "PARITY", "available", "hash2x32", "split", "bits", "uniform"]
+__all__ = ["ROTATIONS", "PARITY", "available", "hash2x32", "split", "bits", "uniform", "uniform_from_bits"]

@@ -13,6 +13,11 @@ Writes a Markdown table, a CSV, a JSON and a plot into --out.
 
   python scripts/benchmark.py                       # R in {100, 1000, 10000, 20000}, n in {100, 1000}
   python scripts/benchmark.py --robots 1000 --sizes 100 --quick
+  python scripts/benchmark.py --impls numba bnjax --rounds 3   # the goal ratios, paired round by round
+
+Within a round the implementations of one (n, R) cell run one after the other, so the two
+sides of a ratio are measured a few seconds apart; with --rounds K each ratio is the
+median of K such pairs (this machine's speed drifts by about 15 % over an hour).
 """
 
 from __future__ import annotations
@@ -151,6 +156,9 @@ def main() -> None:
                     help="finished `bnjax run` directories whose whole-grid wall time to add to the table")
     ap.add_argument("--block", type=int, default=0,
                     help="bnjax: robots a device runs at once (`run.block_robots`; 0 automatic, as the CLI)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="run every cell this many times, round after round; the table gives medians over "
+                         "rounds and the bnjax/numba ratio as the median of each round's ratio (paired)")
     ap.add_argument("--worker", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -161,9 +169,14 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     budget = 5e5 if args.quick else args.budget
-    for n in args.sizes:
-        for impl in args.impls:
-            for r in ([1] if impl == "numpy" else args.robots):
+    batched = [i for i in args.impls if i != "numpy"]
+    for rnd in range(args.rounds):
+        for n in args.sizes:
+            # the impls of one cell run back to back, so a cell's ratio is measured minutes
+            # (not a whole run) apart; numpy is one robot, once
+            cells = ([("numpy", 1)] if "numpy" in args.impls and rnd == 0 else []) + \
+                [(impl, r) for r in args.robots for impl in batched]
+            for impl, r in cells:
                 ticks = args.ticks or (200 if impl == "numpy" else max(20, int(budget / r)))
                 if impl == "numpy" and not args.ticks:
                     ticks = 100 if n >= 1000 else 300
@@ -174,8 +187,9 @@ def main() -> None:
                     print(res.stderr[-2000:], file=sys.stderr)
                     raise SystemExit(f"worker failed: {impl} n={n} R={r}")
                 row = json.loads(res.stdout.strip().splitlines()[-1])
+                row["round"] = rnd
                 rows.append(row)
-                print(f"{impl:9s} n={n:5d} R={row['robots']:6d}  {row['robot_steps_per_s']:12.4g} robot-steps/s  "
+                print(f"round {rnd} {impl:9s} n={n:5d} R={row['robots']:6d}  {row['robot_steps_per_s']:12.4g} robot-steps/s  "
                       f"compile {row['compile_s']:6.2f} s  peak {row['peak_rss_mb']:7.0f} MB", flush=True)
     _write(rows, out, [_grid_run(d) for d in args.grid_runs])
 
@@ -198,15 +212,34 @@ def _write(rows, out: Path, grids=()) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    import statistics
+
+    def runs(impl, n, r=None):
+        return [x for x in rows if x["impl"] == impl and x["n"] == n and (r is None or x["robots"] == r)]
+
     def get(impl, n, r=None):
-        for x in rows:
-            if x["impl"] == impl and x["n"] == n and (r is None or x["robots"] == r):
-                return x
-        return None
+        """One cell: its row, or with several rounds the median of each figure over them."""
+        xs = runs(impl, n, r)
+        if len(xs) <= 1:
+            return xs[0] if xs else None
+        med = {k: statistics.median(x[k] for x in xs) for k in
+               ("robot_steps_per_s", "node_updates_per_s", "compile_s", "seconds_median")}
+        return {**xs[0], **med, "peak_rss_mb": max(x["peak_rss_mb"] for x in xs), "rounds": len(xs)}
+
+    def ratio(a, b, n, r):
+        """Median over rounds of a's robot-steps/s over b's in the same round, and its range."""
+        by_round = {x.get("round", 0): x["robot_steps_per_s"] for x in runs(b, n, r)}
+        qs = [x["robot_steps_per_s"] / by_round[x.get("round", 0)] for x in runs(a, n, r)
+              if x.get("round", 0) in by_round]
+        if not qs:
+            return "-"
+        return f"{statistics.median(qs):.2f}" + (f" ({min(qs):.2f}-{max(qs):.2f})" if len(qs) > 1 else "")
 
     machine = _machine()
     lines = ["# Closed-loop benchmark", "", f"Machine: {machine}.", "",
-             "Robot-steps per second (median of timed runs after a warm-up; each cell its own process). "
+             "Robot-steps per second (median of timed runs after a warm-up; each cell its own process"
+             + (f"; {max(x.get('round', 0) for x in rows) + 1} rounds, medians over them, a ratio the median of each "
+                "round's ratio with its range in brackets" if any(x.get("round", 0) for x in rows) else "") + "). "
              "`bnjax/numba` is the goal ratio (>= 1.0 in every cell, issue 15); `bnjax/numpy` compares with the one-robot NumPy reference.", "",
              "| n | R | numpy (1 robot) | numba | bnjax | bnjax (FMA on) | bnjax (threefry16) | bnjax/numba | "
              "threefry16/numba | bnjax/numpy | node-updates/s (bnjax) | bnjax block | compile bnjax (s) | "
@@ -221,10 +254,9 @@ def _write(rows, out: Path, grids=()) -> None:
             def f(x, k="robot_steps_per_s", fmt="{:.3g}"):
                 return fmt.format(x[k]) if x else "-"
 
-            ratio = f"{bj['robot_steps_per_s'] / nb['robot_steps_per_s']:.2f}" if (bj and nb) else "-"
-            r16 = f"{b16['robot_steps_per_s'] / nb['robot_steps_per_s']:.2f}" if (b16 and nb) else "-"
+            rb, r16 = ratio("bnjax", "numba", n, r), ratio("bnjax-threefry16", "numba", n, r)
             rref = f"{bj['robot_steps_per_s'] / ref['robot_steps_per_s']:.0f}" if (bj and ref) else "-"
-            lines.append(f"| {n} | {r} | {f(ref)} | {f(nb)} | {f(bj)} | {f(bf)} | {f(b16)} | {ratio} | {r16} | {rref} | "
+            lines.append(f"| {n} | {r} | {f(ref)} | {f(nb)} | {f(bj)} | {f(bf)} | {f(b16)} | {rb} | {r16} | {rref} | "
                          f"{f(bj, 'node_updates_per_s')} | {f(bj, 'block', '{}')} | {f(bj, 'compile_s', '{:.1f}')} | {f(bj, 'peak_rss_mb', '{:.0f}')} | "
                          f"{f(nb, 'peak_rss_mb', '{:.0f}')} |")
     if grids:
@@ -244,7 +276,7 @@ def _write(rows, out: Path, grids=()) -> None:
     fig, axes = plt.subplots(1, len({x["n"] for x in rows}), figsize=(10, 3.8), squeeze=False)
     for ax, n in zip(axes[0], sorted({x["n"] for x in rows})):
         for impl in ("numba", "bnjax", "bnjax-fma", "bnjax-threefry16"):
-            pts = sorted((x["robots"], x["robot_steps_per_s"]) for x in rows if x["impl"] == impl and x["n"] == n)
+            pts = [(r, get(impl, n, r)["robot_steps_per_s"]) for r in sorted({x["robots"] for x in runs(impl, n)})]
             if pts:
                 ax.plot(*zip(*pts), "o-", label=impl)
         ref = get("numpy", n)

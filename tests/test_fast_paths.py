@@ -154,17 +154,23 @@ def test_culling_is_exact(x, y, h, speed, direction, wheels, seed):
     np.testing.assert_array_equal(np.asarray(culled), np.asarray(whole))
 
 
-@pytest.mark.parametrize("dual,saturation", [(False, 1.0), (True, 0.9)])
-def test_fast_rollout_equals_tick_loop(dual, saturation):
-    """rollout's kernel form (readings carried to the next iteration) against the plain
-    loop of `tick` (record=True): final state and trial fitness, bit for bit, from a
-    fresh life (first tick unprimed) and from the middle of one."""
+@pytest.mark.parametrize("dual,saturation,stream,physics", [(False, 1.0, "threefry", "rule"),
+                                                            (True, 0.9, "threefry", "rule"),
+                                                            (False, 1.0, "threefry16", "rule"),
+                                                            (False, 1.0, "threefry", "dynamics2d")])
+def test_fast_rollout_equals_tick_loop(dual, saturation, stream, physics):
+    """rollout's kernel form (readings carried to the next iteration, the noise's words
+    drawn one iteration ahead) against the plain loop of `tick` (record=True): final state
+    (its key included) and trial fitness, bit for bit, from a fresh life (first tick
+    unprimed) and from the middle of one; both noise streams, both physics."""
     keys = jax.random.split(jax.random.key(11), 16)
     nets = jax.vmap(lambda k: bn.random_network(k, 100, 0.5))(keys)
-    params = jax.vmap(lambda nt: robot.make_params(nt, PAPER, jnp.arange(24), dual=dual, saturation=saturation))(nets)
-    states = jax.vmap(lambda k: robot.init_state(k, 100))(keys)
-    fast = jax.jit(jax.vmap(lambda p, s: robot._rollout(p, s, 300)[:2]))
-    plain = jax.jit(jax.vmap(lambda p, s: robot._rollout(p, s, 300, record=True)[:2]))
+    params = jax.vmap(lambda nt: robot.make_params(nt, PAPER, jnp.arange(24), dual=dual, saturation=saturation,
+                                                   noise_stream=stream))(nets)
+    states = jax.vmap(lambda k: robot.init_state(k, 100, physics=physics, arena=PAPER))(keys)
+    ticks = 300 if physics == "rule" else 60
+    fast = jax.jit(jax.vmap(lambda p, s: robot._rollout(p, s, ticks)[:2]))
+    plain = jax.jit(jax.vmap(lambda p, s: robot._rollout(p, s, ticks, record=True)[:2]))
     for _ in range(2):
         a, b = fast(params, states), plain(params, states)
         for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):

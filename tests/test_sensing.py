@@ -142,6 +142,23 @@ def test_threefry16_stream_is_split_then_half_words():
         sensing.noise_step(kd, r, 0.25, "mt19937")
 
 
+@pytest.mark.parametrize("stream,m", [("threefry", 24), ("threefry16", 12)])
+def test_noise_step_is_its_words_then_the_noise(stream, m):
+    """`noise_step` is `noise_from_words` of `noise_words` (what `robot.rollout` draws one
+    iteration ahead): the next key of `jax.random.split`, the subkey's m words of
+    `jax.random.bits`, and the same readings bit for bit."""
+    import jax
+
+    kd = jax.random.key_data(jax.random.key(9))
+    r = jnp.linspace(0.0, 1.0, 24, dtype=jnp.float32)
+    k2, sub = jax.random.split(jax.random.key(9))
+    key, words = sensing.noise_words(kd, 24, stream)
+    np.testing.assert_array_equal(np.asarray(key), np.asarray(jax.random.key_data(k2)))
+    np.testing.assert_array_equal(np.asarray(words), np.asarray(jax.random.bits(sub, (m,), jnp.uint32)))
+    np.testing.assert_array_equal(np.asarray(sensing.noise_from_words(words, r, 0.3, stream)),
+                                  np.asarray(sensing.noise_step(kd, r, 0.3, stream)[1]))
+
+
 def test_threefry16_draws_are_uniform_and_independent():
     """10^4 ticks of the stream (240000 draws): uniform on (-1, 1) by Kolmogorov-Smirnov, the
     two halves of a word and consecutive ticks uncorrelated, every draw inside (-1, 1)."""
