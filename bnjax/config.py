@@ -125,7 +125,7 @@ FIELDS: dict[str, Field] = {
     "sensing.noise": Field(float, 0.01, traced=True, lo=0.0, hi=1.0, doc="half-width of the uniform noise added to every reading"),
     "sensing.threshold": Field(float, 0.1, traced=True, lo=0.0, hi=1.0, doc="binarisation threshold (bit = reading > threshold, direct)"),
     "sensing.saturation": Field(float, 1.0, traced=True, lo=0.0, hi=1.0, doc="readings above it count as 1 in p_max (1.0: none)"),
-    "sensing.noise_stream": Field(str, "threefry", choices=("threefry", "threefry16"), doc="random stream of the noise: 'threefry' (JAX's split + uniform, the stored results'), 'threefry16' (8 Threefry blocks a tick instead of 14, 16-bit draws: faster, other numbers; bnjax.sensing)"),
+    "sensing.noise_stream": Field(str, "threefry", choices=("threefry", "threefry16"), doc="random stream of the noise: 'threefry' (JAX's split + uniform, the stored results'), 'threefry16' (14 Threefry blocks a tick instead of 26, 16-bit draws: faster on 2 host devices, other numbers; bnjax.sensing)"),
     # [robot]
     "robot.wheel_speed": Field(float, 0.05, traced=True, lo=0.0, hi=0.3, doc="speed of a wheel that is ON (m/s); static under physics 'dynamics2d'"),
     "robot.physics": Field(str, "rule", choices=PHYSICS, doc="the body's physics: 'rule', MODEL.md's velocity rule; 'dynamics2d', ARGoS's own contact solver (slower, see docs/model.md; its wheel speed is static)"),
