@@ -81,7 +81,7 @@ for name, goal in (("authors", 20), ("paper", 45)):
     rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", tv).group(1)) / 1e6
     extra = f", peak memory {rss:.2f} GB (goal 4)" if name == "paper" else f", peak memory {rss:.2f} GB"
     goals.append(f"- **full {name} grid under {goal} min: {'met' if mins < goal else 'NOT met'}** "
-                    f"({mins:.1f} min by elapsed_s{extra}; {m['start_time']} to {m['end_time']})")
+                    f"({mins:.2f} min by elapsed_s{extra}; {m['start_time']} to {m['end_time']})")
 text = "\n".join([f"# Issue 15's goals on {bench['machine']} (commit {commit})", "", *goals, "",
                   "The cells (`benchmark.md` beside this file has the whole table):", "", *cells]) + "\n"
 (out / "goals.md").write_text(text)
