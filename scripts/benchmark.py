@@ -27,6 +27,7 @@ import json
 import os
 import platform
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -211,8 +212,6 @@ def _write(rows, out: Path, grids=()) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    import statistics
 
     def runs(impl, n, r=None):
         return [x for x in rows if x["impl"] == impl and x["n"] == n and (r is None or x["robots"] == r)]

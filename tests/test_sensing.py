@@ -144,9 +144,9 @@ def test_threefry16_stream_is_split_then_half_words():
 
 @pytest.mark.parametrize("stream,m", [("threefry", 24), ("threefry16", 12)])
 def test_noise_step_is_its_words_then_the_noise(stream, m):
-    """`noise_step` is `noise_from_words` of `noise_words` (what `robot.rollout` draws one
-    iteration ahead): the next key of `jax.random.split`, the subkey's m words of
-    `jax.random.bits`, and the same readings bit for bit."""
+    """`noise_words` (what `robot.rollout` draws one iteration ahead) gives the next key of
+    `jax.random.split` and the subkey's m words of `jax.random.bits`, and `noise_from_words`
+    of them gives the readings of the plain path through `jax.random` bit for bit."""
     import jax
 
     kd = jax.random.key_data(jax.random.key(9))
@@ -156,7 +156,7 @@ def test_noise_step_is_its_words_then_the_noise(stream, m):
     np.testing.assert_array_equal(np.asarray(key), np.asarray(jax.random.key_data(k2)))
     np.testing.assert_array_equal(np.asarray(words), np.asarray(jax.random.bits(sub, (m,), jnp.uint32)))
     np.testing.assert_array_equal(np.asarray(sensing.noise_from_words(words, r, 0.3, stream)),
-                                  np.asarray(sensing.noise_step(kd, r, 0.3, stream)[1]))
+                                  np.asarray(sensing.noise_step_plain(kd, r, 0.3, stream)[1]))
 
 
 def test_threefry16_draws_are_uniform_and_independent():
