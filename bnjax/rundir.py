@@ -223,6 +223,20 @@ def check_jax(out: Path, meta: dict, allow: bool = False) -> tuple[str, str] | N
     return was, jax.__version__
 
 
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo ("AMD EPYC", "Intel(R) Xeon(R) Processor", ...),
+    else platform.processor(), else "unknown". Speed differs by CPU (README, "Performance"), so
+    a run's metadata and the benchmark record it."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def write_new(out: Path, exp: cfg.Experiment) -> dict:
     """config.toml and metadata.json of a new run (status "running")."""
     import jax
@@ -231,7 +245,7 @@ def write_new(out: Path, exp: cfg.Experiment) -> dict:
     meta = {"name": exp.name, "preset": exp.preset, "fingerprint": exp.fingerprint(), "versions": versions(),
             "device": str(jax.devices()[0].device_kind), "platform": jax.default_backend(),
             "device_count": jax.device_count(), "process_count": jax.process_count(),
-            "machine": platform.platform(), "cpu_count": os.cpu_count(),
+            "machine": platform.platform(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
             "start_time": now(), "end_time": None, "robot_steps_total": exp.robot_steps,
             "robot_steps_done": 0, "elapsed_s": 0.0, "epochs_done": 0, "status": "running"}
     write_meta(out, meta)

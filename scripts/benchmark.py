@@ -132,14 +132,9 @@ def _worker(impl: str, n: int, robots: int, ticks: int, repeats: int, block: int
 
 
 def _machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    from bnjax.rundir import cpu_model  # the run directories' metadata records the same name
+
+    cpu = cpu_model()
     return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
 
 

@@ -113,6 +113,20 @@ def test_lock_refuses_a_second_process_and_stale_locks_are_taken_over(done, tmp_
     assert not (run / rundir.LOCK).exists()
 
 
+def test_metadata_names_the_cpu(tmp_path):
+    # speed differs by CPU model (README, "Performance"), so a run records which one ran it
+    cpuinfo = Path("/proc/cpuinfo")
+    names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
+             if line.startswith("model name")] if cpuinfo.exists() else []
+    out = tmp_path / "new"
+    out.mkdir()
+    meta = rundir.write_new(out, cfg.load(_config(tmp_path)))
+    assert meta["cpu"] == rundir.cpu_model() and meta["cpu"] != ""
+    if names:
+        assert meta["cpu"] == names[0]
+    assert json.loads((out / "metadata.json").read_text())["cpu"] == meta["cpu"]
+
+
 def test_two_runs_into_one_directory_cannot_both_win(tmp_path):
     c = _config(tmp_path, trials=30)
     out = tmp_path / "race"
