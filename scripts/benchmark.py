@@ -134,8 +134,7 @@ def _worker(impl: str, n: int, robots: int, ticks: int, repeats: int, block: int
 def _machine() -> str:
     from bnjax.rundir import cpu_model  # the run directories' metadata records the same name
 
-    cpu = cpu_model()
-    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+    return f"{cpu_model()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Issue 15's performance goals on this machine's CPU, in one command.
 #
-#   bash scripts/cpu_cross_check.sh [OUT]          # about 75 min on a 2-core machine
+#   bash scripts/cpu_cross_check.sh [OUT]          # about 75 min on the 2-core Xeon, 115 on the EPYC
 #   GRIDS=0 bash scripts/cpu_cross_check.sh [OUT]  # the benchmark alone, about 15 min
 # (in the venv the README makes, with the `bench` extra: pip install -e ".[bench]";
 #  PYTHON=path/to/python picks another interpreter)

@@ -1,17 +1,27 @@
 #!/usr/bin/env bash
-# old (48ae449, before issue 15's kernels) vs new (HEAD) through the CLI, alternating
-cd /tmp
-PY=/work/main/.venv/bin/python
-sed -e 's/^trials = 1200.*/trials = 100/' /work/main/configs/authors.toml > /tmp/ab/authors100.toml
-for i in 1 2 3; do
+# Old against new through the CLI, alternating: `bnjax run` on configs/authors.toml with
+# trials = 100 and --replicas 50, ROUNDS times (default 3), each tree in turn, printing
+# each run's wall time and metadata elapsed_s and comparing the two results.csv.
+#   bash results/benchmarks/epyc/old_vs_new.sh [OLD_REV]   # default 48ae449 (before issue 15's kernels)
+# PYTHON=path/to/python picks the interpreter (the venv the README makes); WORK (default
+# a new temporary directory) holds the old tree's worktree, the config and the runs.
+set -uo pipefail
+root=$(cd "$(dirname "$0")/../../.." && pwd)
+old_rev=${1:-48ae449}
+PY=${PYTHON:-$root/.venv/bin/python}
+WORK=${WORK:-$(mktemp -d)}
+git -C "$root" worktree add --detach "$WORK/old" "$old_rev" > /dev/null || exit 1
+trap 'git -C "$root" worktree remove --force "$WORK/old"' EXIT
+sed -e 's/^trials = 1200.*/trials = 100/' "$root/configs/authors.toml" > "$WORK/authors100.toml"
+cd "$WORK"  # not the repository root, so PYTHONPATH decides which tree's bnjax runs
+for i in $(seq 1 "${ROUNDS:-3}"); do
   for tag in old new; do
-    if [ $tag = old ]; then tree=/tmp/old; else tree=/work/main; fi
-    rm -rf /tmp/ab/$tag$i
+    if [ $tag = old ]; then tree=$WORK/old; else tree=$root; fi
     s=$(date +%s.%N)
-    PYTHONPATH=$tree $PY -m bnjax.cli run /tmp/ab/authors100.toml --replicas 50 --out /tmp/ab/$tag$i --no-progress > /tmp/ab/$tag$i.log 2>&1
+    PYTHONPATH=$tree "$PY" -m bnjax.cli run authors100.toml --replicas 50 --out "$tag$i" --no-progress > "$tag$i.log" 2>&1 || { echo "$tag round $i failed: $WORK/$tag$i.log"; exit 1; }
     e=$(date +%s.%N)
-    el=$($PY -c "import json; print(json.load(open('/tmp/ab/$tag$i/metadata.json'))['elapsed_s'])")
+    el=$("$PY" -c "import json; print(json.load(open('$tag$i/metadata.json'))['elapsed_s'])")
     echo "$tag round $i wall $(echo "$e - $s" | bc) elapsed_s $el"
   done
-  cmp /tmp/ab/old$i/results.csv /tmp/ab/new$i/results.csv && echo "round $i results.csv same"
+  cmp -s "old$i/results.csv" "new$i/results.csv" && echo "round $i results.csv same" || echo "round $i results.csv DIFFER"
 done
