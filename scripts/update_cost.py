@@ -18,6 +18,10 @@ of every node, scanned over TICKS ticks for ROBOTS random networks, one core, me
 - or-combined: the table index as v0 | v1 << 1 | v2 << 2 instead of a sum;
 - int32 nodes: node values held as int32 instead of uint8;
 - interleaved: [n, 3] indices instead of planar [3, n];
+- clamp-free groups: robots in groups of G = 65536 // n, each group's node values padded
+  to 65536 bytes and gathered with uint16 indices (so XLA's index clamp folds away and the
+  loop is 16 instructions a node instead of 22, half the index bytes), three gathers, the
+  groups unrolled (measured on the EPYC: no faster, so the loop is not instruction-bound);
 - numba per robot: the Numba loop's own update, robot by robot (one robot's network hot);
 - numba per tick: the same loop, every robot each tick (bnjax's order).
 
@@ -106,6 +110,32 @@ def interleaved(planar, tables, x):
     return scan(body, x)
 
 
+G = max(1, 65536 // n)
+NG = -(-B // G)
+
+
+@jax.jit
+def clamp_free(planar, tables, x):
+    if n > 65536:
+        return plain(planar, tables, x)
+    P = NG * G
+    local = jnp.pad(planar, ((0, P - B), (0, 0), (0, 0))).astype(jnp.uint32)
+    local = local + (jnp.arange(P, dtype=jnp.uint32) % G * n)[:, None, None]  # index within the group
+    idx = local.reshape(NG, G, 3, n).transpose(0, 2, 1, 3).reshape(NG, 3, G * n).astype(jnp.uint16)[..., None]
+    tab = jnp.pad(tables, ((0, P - B), (0, 0))).reshape(NG, G * n)
+
+    def body(x):
+        xp = jnp.pad(jnp.pad(x, ((0, P - B), (0, 0))).reshape(NG, G * n), ((0, 0), (0, 65536 - G * n)))
+        out = []
+        for g in range(NG):
+            v = [jax.lax.gather(xp[g], idx[g, j], bn._FLAT_GATHER, (1,),
+                                mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS) for j in range(3)]
+            out.append(((tab[g] >> ((v[0] | (v[1] << 1) | (v[2] << 2)) & 7)) & 1).astype(jnp.uint8))
+        return jnp.stack(out).reshape(P, n)[:B]
+
+    return scan(body, x)
+
+
 def timed(f, *args):
     f(*args)
     ts = []
@@ -121,7 +151,8 @@ def main():
     rows = []
     for name, f in [("bnjax (network.update)", plain), ("int32 hoisted", hoisted), ("uint32 unmasked", uint32_unmasked),
                     ("int32 masked", int32_masked), ("or-combined", or_combined),
-                    ("int32 nodes", int32_nodes), ("interleaved [n, 3]", interleaved)]:
+                    ("int32 nodes", int32_nodes), ("interleaved [n, 3]", interleaved),
+                    (f"clamp-free groups of {G}", clamp_free)]:
         assert (np.asarray(f(planar, tables, x0)) == ref).all(), name
         rows.append((name, timed(f, planar, tables, x0)))
     try:
