@@ -21,7 +21,9 @@ of every node, scanned over TICKS ticks for ROBOTS random networks, one core, me
 - clamp-free groups: robots in groups of G = 65536 // n, each group's node values padded
   to 65536 bytes and gathered with uint16 indices (so XLA's index clamp folds away and the
   loop is 16 instructions a node instead of 22, half the index bytes), three gathers, the
-  groups unrolled (measured on the EPYC: no faster, so the loop is not instruction-bound);
+  groups unrolled (measured on the EPYC: no faster, so the loop is not instruction-bound;
+  the last group is padded with robots, so with ROBOTS well under a multiple of G it also
+  updates padding: at n = 100 a group is 655 robots);
 - numba per robot: the Numba loop's own update, robot by robot (one robot's network hot);
 - numba per tick: the same loop, every robot each tick (bnjax's order).
 
@@ -116,8 +118,6 @@ NG = -(-B // G)
 
 @jax.jit
 def clamp_free(planar, tables, x):
-    if n > 65536:
-        return plain(planar, tables, x)
     P = NG * G
     local = jnp.pad(planar, ((0, P - B), (0, 0), (0, 0))).astype(jnp.uint32)
     local = local + (jnp.arange(P, dtype=jnp.uint32) % G * n)[:, None, None]  # index within the group
@@ -149,10 +149,12 @@ def timed(f, *args):
 def main():
     ref = np.asarray(plain(planar, tables, x0))
     rows = []
-    for name, f in [("bnjax (network.update)", plain), ("int32 hoisted", hoisted), ("uint32 unmasked", uint32_unmasked),
-                    ("int32 masked", int32_masked), ("or-combined", or_combined),
-                    ("int32 nodes", int32_nodes), ("interleaved [n, 3]", interleaved),
-                    (f"clamp-free groups of {G}", clamp_free)]:
+    variants = [("bnjax (network.update)", plain), ("int32 hoisted", hoisted), ("uint32 unmasked", uint32_unmasked),
+                ("int32 masked", int32_masked), ("or-combined", or_combined),
+                ("int32 nodes", int32_nodes), ("interleaved [n, 3]", interleaved)]
+    if n <= 65536:  # the clamp-free form's indices are uint16
+        variants.append((f"clamp-free groups of {G}", clamp_free))
+    for name, f in variants:
         assert (np.asarray(f(planar, tables, x0)) == ref).all(), name
         rows.append((name, timed(f, planar, tables, x0)))
     try:
