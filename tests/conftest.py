@@ -16,6 +16,12 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+    # The xdist workers and their subprocesses share the cache. Without a size limit JAX
+    # writes an entry unlocked (jax/_src/lru_cache.py), so a process could read another's
+    # half-written entry ("truncated stream", seen once in CI: JAX then compiles, no
+    # number changes). A limit turns on JAX's file lock around every read and write;
+    # 16 GiB is never reached, so nothing is evicted. Needs `filelock` (dev extra).
+    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(16 << 30))
 
 from hypothesis import settings  # noqa: E402
 
