@@ -1,6 +1,8 @@
 """The unrolled Threefry-2x32 of `bnjax.threefry` gives `jax.random`'s bits exactly, and the
 noise stream built on it is the plain `jax.random` stream, bit for bit."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,20 +31,29 @@ def test_hash_known_answer():
                                                                                                       0x483DF7A0]
 
 
-@settings(max_examples=25, deadline=None)
-@given(seed=seeds, m=st.integers(min_value=1, max_value=40))
-def test_split_bits_uniform_equal_jax_random(seed, m):
+_RANGES = ((0.0, 1.0), (-1.0, 1.0), (-0.25, 3.0))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _ours_and_jax(seed, m):
+    """Both sides jitted (one compile per m instead of one per eager op and shape; the key
+    is traced): bnjax's split, bits and uniform, and jax.random's."""
     key = jax.random.key(seed)
     kd = jax.random.key_data(key)
     a, b = jax.random.split(key)
-    x, y = threefry.split(kd)
-    np.testing.assert_array_equal(np.asarray(x), np.asarray(jax.random.key_data(a)))
-    np.testing.assert_array_equal(np.asarray(y), np.asarray(jax.random.key_data(b)))
-    np.testing.assert_array_equal(np.asarray(threefry.bits(kd, m)), np.asarray(jax.random.bits(key, (m,), jnp.uint32)))
-    for lo, hi in ((0.0, 1.0), (-1.0, 1.0), (-0.25, 3.0)):
-        u = np.asarray(threefry.uniform(kd, (m,), lo, hi))
-        ref = np.asarray(jax.random.uniform(key, (m,), jnp.float32, lo, hi))
-        np.testing.assert_array_equal(u.view(np.uint32), ref.view(np.uint32))
+    ours = (*threefry.split(kd), threefry.bits(kd, m),
+            *(threefry.uniform(kd, (m,), lo, hi) for lo, hi in _RANGES))
+    ref = (jax.random.key_data(a), jax.random.key_data(b), jax.random.bits(key, (m,), jnp.uint32),
+           *(jax.random.uniform(key, (m,), jnp.float32, lo, hi) for lo, hi in _RANGES))
+    return ours, ref
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=seeds, m=st.integers(min_value=1, max_value=40))
+def test_split_bits_uniform_equal_jax_random(seed, m):
+    ours, ref = _ours_and_jax(np.uint32(seed), m)
+    for o, r in zip(ours, ref):  # bit for bit, the floats compared as their words
+        np.testing.assert_array_equal(np.asarray(o).view(np.uint32), np.asarray(r).view(np.uint32))
 
 
 @pytest.fixture(scope="module")
