@@ -3,7 +3,8 @@
 Layout of a run directory:
   .lock            pid, host, time and command of the process using it (exclusive)
   config.toml      the validated experiment, every field written out
-  metadata.json    fingerprint, versions, device, times, robot-steps, status
+  metadata.json    fingerprint, versions, device, times (elapsed, CPU, hypervisor steal),
+                   robot-steps, status
   checkpoints/     orbax checkpoints (step = epochs done), each holding its fingerprint
   results.csv      one row per robot: n, bias, encoding, [other swept fields], replica,
                    [robot], trials_done, best_fitness, accepted_count, first/last trial
@@ -237,6 +238,22 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def steal_s(path: str = "/proc/stat") -> float | None:
+    """Seconds the hypervisor has taken from this machine's virtual CPUs since boot, all
+    CPUs together (the `steal` column of /proc/stat's `cpu` line, in clock ticks), or None
+    where the machine does not report it. A run records the part that fell within it
+    (`metadata.json`, `steal_s`): on a shared virtual machine a slow run can then be told
+    from a slow program."""
+    try:
+        with open(path) as f:
+            fields = f.readline().split()
+        if fields[0] != "cpu" or len(fields) < 9:
+            return None
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
 def write_new(out: Path, exp: cfg.Experiment) -> dict:
     """config.toml and metadata.json of a new run (status "running")."""
     import jax
@@ -247,7 +264,8 @@ def write_new(out: Path, exp: cfg.Experiment) -> dict:
             "device_count": jax.device_count(), "process_count": jax.process_count(),
             "machine": platform.platform(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
             "start_time": now(), "end_time": None, "robot_steps_total": exp.robot_steps,
-            "robot_steps_done": 0, "elapsed_s": 0.0, "epochs_done": 0, "status": "running"}
+            "robot_steps_done": 0, "elapsed_s": 0.0, "cpu_s": 0.0,
+            "steal_s": 0.0 if steal_s() is not None else None, "epochs_done": 0, "status": "running"}
     write_meta(out, meta)
     return meta
 

@@ -196,6 +196,11 @@ class Run:
             meta.setdefault("jax_changes", []).append({"epoch": g.epoch, "from": was, "to": now})
             self.jax_change = None
         elapsed0 = meta.get("elapsed_s", 0.0)
+        # CPU and steal seconds accumulate like elapsed_s, in runs that started with them
+        # (a run from before they existed would record only its resumed part).
+        cpu0 = meta.get("cpu_s") if (g.epoch == 0 or "cpu_s" in meta) else None
+        c_start, s_start = time.process_time(), rundir.steal_s()
+        steal0 = meta.get("steal_s") if (g.epoch == 0 or "steal_s" in meta) and s_start is not None else None
         done_steps = meta.get("robot_steps_done", 0) if g.epoch else 0
         first = True
         try:
@@ -208,6 +213,10 @@ class Run:
                 done_steps += steps
                 meta.update(robot_steps_done=int(done_steps), elapsed_s=elapsed0 + time.perf_counter() - t_start,
                             epochs_done=epoch)
+                if cpu0 is not None:
+                    meta["cpu_s"] = cpu0 + time.process_time() - c_start
+                s_now = rundir.steal_s() if steal0 is not None else None
+                meta["steal_s"] = None if s_now is None else round(steal0 + s_now - s_start, 2)  # whole ticks
                 if primary:
                     rundir.write_meta(self.out, meta)
                 bar.set_postfix_str(f"{steps / max(dt, 1e-9):.3g} robot-steps/s")

@@ -80,6 +80,10 @@ for name, goal in (("authors", 20), ("paper", 45)):
     tv = (out / f"{name}_grid_time_{commit}.txt").read_text()
     rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", tv).group(1)) / 1e6
     extra = f", peak memory {rss:.2f} GB (goal 4)" if name == "paper" else f", peak memory {rss:.2f} GB"
+    if m.get("cpu_s") is not None:  # the machine's share the run got, and what the hypervisor took
+        extra += f"; CPU {100 * m['cpu_s'] / (m['elapsed_s'] * m['cpu_count']):.0f} % of {m['cpu_count']} cores"
+        if m.get("steal_s") is not None:
+            extra += f", hypervisor steal {100 * m['steal_s'] / (m['elapsed_s'] * m['cpu_count']):.1f} %"
     goals.append(f"- **full {name} grid under {goal} min: {'met' if mins < goal else 'NOT met'}** "
                     f"({mins:.2f} min by elapsed_s{extra}; {m['start_time']} to {m['end_time']})")
 text = "\n".join([f"# Issue 15's goals on {bench['machine']} (commit {commit})", "", *goals, "",

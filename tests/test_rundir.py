@@ -127,6 +127,28 @@ def test_metadata_names_the_cpu(tmp_path):
     assert json.loads((out / "metadata.json").read_text())["cpu"] == meta["cpu"]
 
 
+def test_steal_is_read_from_the_stat_line(tmp_path):
+    # the 8th number of /proc/stat's cpu line, in clock ticks, over all CPUs
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  3288271 0 108381 562699 3748 0 1610 270988 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n")
+    assert rundir.steal_s(str(stat)) == 270988 / os.sysconf("SC_CLK_TCK")
+    stat.write_text("cpu  1 2 3 4 5 6 7\n")  # a kernel without the column
+    assert rundir.steal_s(str(stat)) is None
+    assert rundir.steal_s(str(tmp_path / "absent")) is None
+
+
+def test_metadata_times_cpu_and_steal(done):
+    # a finished run's CPU seconds (every thread of the process) and the hypervisor's
+    # steal within it, bounded by what the machine's CPUs could have given in its time
+    meta = json.loads((done / "metadata.json").read_text())
+    budget = meta["elapsed_s"] * meta["cpu_count"]
+    assert 0.0 < meta["cpu_s"] <= budget + 1.0
+    if rundir.steal_s() is None:
+        assert meta["steal_s"] is None
+    else:
+        assert 0.0 <= meta["steal_s"] <= budget + 1.0
+
+
 def test_two_runs_into_one_directory_cannot_both_win(tmp_path):
     c = _config(tmp_path, trials=30)
     out = tmp_path / "race"
@@ -230,8 +252,13 @@ def test_signals_stop_cleanly_and_resume_finishes(tmp_path, sig, code, word):
     assert not (run / rundir.LOCK).exists()
     assert json.loads((run / "metadata.json").read_text())["status"] == "running"
     if sig == signal.SIGTERM:
+        before = json.loads((run / "metadata.json").read_text())
         assert bnjax("resume", str(run), "--no-progress").returncode == 0
-        assert json.loads((run / "metadata.json").read_text())["status"] == "finished"
+        after = json.loads((run / "metadata.json").read_text())
+        assert after["status"] == "finished"
+        # the resumed session's times add to the first session's
+        for k in ("elapsed_s", "cpu_s"):
+            assert after[k] > before[k] > 0.0
 
 
 def test_bad_environment_and_plans_that_cannot_fit(tmp_path):
