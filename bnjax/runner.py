@@ -216,7 +216,7 @@ class Run:
                 if cpu0 is not None:
                     meta["cpu_s"] = cpu0 + time.process_time() - c_start
                 s_now = rundir.steal_s() if steal0 is not None else None
-                meta["steal_s"] = None if s_now is None else round(steal0 + s_now - s_start, 2)  # whole ticks
+                meta["steal_s"] = None if s_now is None else round(steal0 + s_now - s_start, 2)  # ticks of 0.01 s: no float noise
                 if primary:
                     rundir.write_meta(self.out, meta)
                 bar.set_postfix_str(f"{steps / max(dt, 1e-9):.3g} robot-steps/s")
