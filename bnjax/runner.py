@@ -197,10 +197,10 @@ class Run:
             self.jax_change = None
         elapsed0 = meta.get("elapsed_s", 0.0)
         # CPU and steal seconds accumulate like elapsed_s, in runs that started with them
-        # (a run from before they existed would record only its resumed part).
-        cpu0 = meta.get("cpu_s") if (g.epoch == 0 or "cpu_s" in meta) else None
+        # (`write_new`; a run from before they existed would record only its resumed part).
+        cpu0 = meta.get("cpu_s")
         c_start, s_start = time.process_time(), rundir.steal_s()
-        steal0 = meta.get("steal_s") if (g.epoch == 0 or "steal_s" in meta) and s_start is not None else None
+        steal0 = meta.get("steal_s") if s_start is not None else None
         done_steps = meta.get("robot_steps_done", 0) if g.epoch else 0
         first = True
         try:
