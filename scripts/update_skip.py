@@ -1,0 +1,163 @@
+"""How many node updates an exact skip could save: constant tables, and nodes the wheels
+cannot hear.
+
+    python scripts/update_skip.py [--n 100 1000] [--bias 0.1 0.21 0.5 0.79 0.9]
+                                  [--networks 2000] [--seed 1]
+    taskset -c 0 python scripts/update_skip.py --cost 700 [--robots 500]
+
+For each (n, bias) it draws `--networks` networks with `bnjax.random_network` and counts,
+for each network:
+
+- **constant**: nodes whose truth table is all 0 or all 1. They compute the same value at
+  every update, whatever their inputs hold.
+- **needed**: nodes that are not constant and from which the two output nodes can be
+  reached through *relevant* inputs (input j of a node is relevant when flipping it changes
+  the node's output for some values of the other inputs). A node outside this set never
+  changes the wheels: every path from it to an output passes through an input the reading
+  node's table ignores. It can change only nodes outside the set, and those only their own
+  kind. Only the needed nodes would have to be updated each tick for the robot's motion,
+  fitness and acceptance to come out the same (not its full node state: history and the
+  information measures read every node).
+
+A static-shape XLA program updates the same number of nodes for every robot of its batch,
+so what a program per (n, bias) would do is the batch's largest count ("max"); the mean
+is what a per-robot count would do. Fractions of n.
+
+`--cost A` instead times, at n = 1000 on `--robots` random networks, 100 ticks of (medians
+of 5 rounds side by side, ns per node of n): bnjax's update of all n nodes; an update of
+the first A nodes followed by a copy of the rest (what a relabelling, needed nodes first,
+would run); and an update of A nodes from a compacted list followed by a scatter into the
+node values (what it would run without relabelling).
+
+Results are in `results/benchmarks/epyc/update_floor.md`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import bnjax  # noqa: F401  (XLA flags first)
+import jax
+import jax.numpy as jnp
+from bnjax import network as bn
+
+from bnjax.network import K_INPUTS, random_network
+
+
+def table_bits(tables: np.ndarray, k: int = K_INPUTS) -> np.ndarray:
+    """uint8[..., 2**k] truth-table entries of packed tables [...]."""
+    return ((tables[..., None].astype(np.int64) >> np.arange(2**k)) & 1).astype(np.uint8)
+
+
+def relevant_inputs(bits: np.ndarray, k: int = K_INPUTS) -> np.ndarray:
+    """bool[n, k]: whether input j of each node changes its output for some values of the
+    other inputs (table index bit j is input j)."""
+    idx = np.arange(2**k)
+    rel = np.zeros(bits.shape[:-1] + (k,), bool)
+    for j in range(k):
+        lo = idx[(idx >> j) & 1 == 0]
+        rel[..., j] = (bits[..., lo] != bits[..., lo | (1 << j)]).any(-1)
+    return rel
+
+
+def needed_nodes(inputs: np.ndarray, rel: np.ndarray, outputs) -> np.ndarray:
+    """bool[n]: nodes from which an output node is reached through relevant inputs (the
+    outputs included), found by a search backwards from the outputs."""
+    n, k = inputs.shape
+    seen = np.zeros(n, bool)
+    stack = [int(o) for o in outputs]
+    seen[stack] = True
+    while stack:
+        v = stack.pop()
+        for j in range(k):
+            u = int(inputs[v, j])
+            if rel[v, j] and not seen[u]:
+                seen[u] = True
+                stack.append(u)
+    return seen
+
+
+def counts(n: int, bias: float, networks: int, seed: int) -> dict:
+    keys = jax.random.split(jax.random.key(seed), networks)
+    nets = jax.vmap(lambda key: random_network(key, n, bias))(keys)
+    inputs, tables, outputs = (np.asarray(a) for a in (nets.inputs, nets.tables, nets.outputs))
+    const, need = np.zeros(networks), np.zeros(networks)
+    for r in range(networks):
+        rel = relevant_inputs(table_bits(tables[r]))
+        nonconst = rel.any(-1)
+        const[r] = (~nonconst).sum()
+        need[r] = (needed_nodes(inputs[r], rel, outputs[r]) & nonconst).sum()
+    return {"const_mean": const.mean() / n, "const_theory": (1 - bias) ** 8 + bias**8,
+            "nonconst_max": (n - const.min()) / n, "need_mean": need.mean() / n,
+            "need_p99": np.percentile(need, 99) / n, "need_max": need.max() / n}
+
+
+def cost(a_nodes: int, robots: int, n: int = 1000, ticks: int = 100, rounds: int = 5) -> dict:
+    """Median ns per node of n of the three update forms (module docstring), and their
+    rounds. The A updated nodes are a sorted random subset per robot."""
+    if not 0 < a_nodes <= n:
+        raise ValueError(f"--cost must be in [1, {n}], got {a_nodes}")
+    nets = jax.vmap(lambda key: random_network(key, n, 0.5))(jax.random.split(jax.random.key(0), robots))
+    x0 = jax.random.bernoulli(jax.random.key(1), 0.5, (robots, n)).astype(jnp.uint8)
+    planar, tables = bn.planar_inputs(nets), nets.tables
+    pick = jax.vmap(lambda key: jnp.sort(jax.random.permutation(key, n)[:a_nodes]))
+    active = pick(jax.random.split(jax.random.key(2), robots)).astype(jnp.int32)
+    planar_a = jnp.take_along_axis(planar, active[:, None, :], axis=2)
+    tables_a = jnp.take_along_axis(tables, active, axis=1)
+    update = jax.vmap(bn._update)
+
+    def scan(body):
+        return jax.jit(lambda x: jax.lax.scan(lambda c, _: (body(c), None), x, None, length=ticks)[0])
+
+    def scatter(x):
+        new = update(planar_a, tables_a, x)
+        put = lambda x, a, v: x.at[a].set(v, unique_indices=True, indices_are_sorted=True)  # noqa: E731
+        return jax.vmap(put)(x, active, new)
+
+    forms = {"all n nodes": scan(lambda x: update(planar, tables, x)),
+             "first A nodes, then a copy": scan(lambda x: jnp.concatenate(
+                 [update(planar_a, tables_a, x), x[:, a_nodes:]], axis=1)),
+             "A listed nodes, then a scatter": scan(scatter)}
+    for f in forms.values():
+        f(x0).block_until_ready()
+    times = {k: [] for k in forms}
+    for _ in range(rounds):
+        for k, f in forms.items():
+            t = time.perf_counter()
+            f(x0).block_until_ready()
+            times[k].append((time.perf_counter() - t) / (ticks * robots * n) * 1e9)
+    return {k: (float(np.median(v)), v) for k, v in times.items()}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[100, 1000])
+    ap.add_argument("--bias", type=float, nargs="+", default=[0.1, 0.21, 0.5, 0.79, 0.9])
+    ap.add_argument("--networks", type=int, default=2000)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cost", type=int, metavar="A", help="time the update forms with A of n = 1000 nodes")
+    ap.add_argument("--robots", type=int, default=500)
+    a = ap.parse_args(argv)
+    if a.cost is not None:
+        print(f"n = 1000, A = {a.cost}, {a.robots} robots, 100 ticks; ns per node of n, median of 5 rounds\n")
+        for k, (med, v) in cost(a.cost, a.robots).items():
+            print(f"- {k}: {med:.2f} ({', '.join(f'{t:.2f}' for t in v)})")
+        return
+    print(f"{a.networks} networks a cell, seed {a.seed}; fractions of n\n")
+    print("| n | bias | constant (theory) | not constant, max | needed: mean | p99 | max |")
+    print("|---|---|---|---|---|---|---|")
+    for n in a.n:
+        rows = [(b, counts(n, b, a.networks, a.seed)) for b in a.bias]
+        for b, c in rows:
+            print(f"| {n} | {b} | {c['const_mean']:.3f} ({c['const_theory']:.3f}) | {c['nonconst_max']:.3f} "
+                  f"| {c['need_mean']:.3f} | {c['need_p99']:.3f} | {c['need_max']:.3f} |")
+        m = {key: np.mean([c[key] for _, c in rows]) for key in rows[0][1]}
+        print(f"| {n} | mean of the biases | {m['const_mean']:.3f} | {m['nonconst_max']:.3f} "
+              f"| {m['need_mean']:.3f} | {m['need_p99']:.3f} | {m['need_max']:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
