@@ -1,0 +1,228 @@
+"""Several robots in one arena, as an experiment: `robot.count` swept through the grid and
+the CLI (kill -9 and resume), per-robot results, replays of an arena's best trial, the
+report, shared networks, and bad input. The kernels against the float64 oracle are in
+test_swarm.py; with `--dist loadfile` the two files can run on different workers."""
+
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from bnjax import config as cfg
+from bnjax import grid, robot, rundir, swarm
+from bnjax import network as bn
+
+
+SWARM = """
+[experiment]
+name = "swarm"
+preset = "paper"
+seed = 3
+replicas = 2
+
+[network]
+n = 40
+bias = 0.5
+
+[robot]
+physics = "dynamics2d"
+count = [1, 3]
+network = "{network}"
+
+[arena]
+start_pose = "random"
+
+[protocol]
+trials = 8
+ticks = 60
+
+[run]
+chunk_epochs = 1
+"""
+
+
+def bnjax(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "bnjax.cli", *args], capture_output=True, text=True, **kw)
+
+
+def _arrays(run):
+    out = {}
+    for name in ("history.npz", "final.npz"):
+        with np.load(run / name) as f:
+            out.update({f"{name}:{k}": f[k] for k in f.files})
+    out["results.csv"] = (run / "results.csv").read_bytes()
+    return out
+
+
+@pytest.fixture(scope="module")
+def swarm_run(tmp_path_factory):
+    """The swept count = [1, 3] grid through `bnjax run`, uninterrupted."""
+    tmp = tmp_path_factory.mktemp("swarm")
+    c = tmp / "swarm.toml"
+    c.write_text(SWARM.format(network="own"))
+    r = bnjax("run", str(c), "--out", str(tmp / "full"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    return tmp, c
+
+
+def test_several_robots_run_with_per_robot_results(swarm_run):
+    tmp, _ = swarm_run
+    exp, hist, meta = rundir.load(tmp / "full")
+    assert meta["robot_steps_total"] == 2 * 8 * 60 * (1 + 3)
+    assert list(hist["robot.count"]) == [1, 1] + [3] * 6 and list(hist["robot"]) == [0, 0] + [0, 1, 2] * 2
+    assert list(hist["replica"]) == [0, 1] + [0, 0, 0, 1, 1, 1]
+    assert (hist["contacts"][:2] == -1).all() and (hist["contacts"][2:] >= 0).all()
+    assert np.isfinite(hist["clearance"][2:]).all()
+    header = (tmp / "full" / "results.csv").read_text().splitlines()[0].split(",")
+    assert header[4:6] == ["replica", "robot"] and header[-2:] == ["contacts_last10", "clearance_last10"]
+    # each robot adapts on its own: the robots of an arena do not share accept decisions
+    acc = hist["accepted"][2:5]
+    assert not (acc == acc[0]).all()
+
+
+def test_one_robot_cells_equal_a_config_without_the_field(swarm_run, tmp_path):
+    """count = 1 of the swept grid is the plain one-robot dynamics2d experiment."""
+    tmp, _ = swarm_run
+    _, hist, _ = rundir.load(tmp / "full")
+    plain = cfg.from_dict({"experiment": {"name": "p", "preset": "paper", "seed": 3, "replicas": 2},
+                           "network": {"n": 40, "bias": 0.5}, "robot": {"physics": "dynamics2d"},
+                           "arena": {"start_pose": "random"}, "protocol": {"trials": 8, "ticks": 60}})
+    t = grid.run_grid(plain).table()
+    for k in grid.HISTORY_FIELDS:
+        np.testing.assert_array_equal(t[k], hist[k][:2], err_msg=k)
+
+
+def test_killed_run_resumes_bit_for_bit_and_report_draws_it(swarm_run):
+    tmp, c = swarm_run
+    run = tmp / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(c), "--out", str(run), "--no-progress"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        steps = [int(p.name) for p in (run / "checkpoints").glob("[0-9]*") if p.name.isdigit()] \
+            if (run / "checkpoints").exists() else []
+        if steps and max(steps) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (run / "history.npz").exists()
+    r = bnjax("resume", str(run), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    a, b = _arrays(tmp / "full"), _arrays(run)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    r = bnjax("report", str(run), "--out", str(tmp / "report"))
+    assert r.returncode == 0, r.stderr
+    for name in ("trajectories_n40_count3_direct.png", "life_n40_count3_direct.gif"):
+        assert (tmp / "report" / name).stat().st_size > 1000
+    stats = (tmp / "report" / "stats.md").read_text()
+    assert "| 40 | 3 | direct | 0.5 | 2 |" in stats and "a replica is an arena" in stats  # arenas are the units
+
+
+def test_replay_of_an_arenas_best_trial_is_exact(swarm_run):
+    tmp, _ = swarm_run
+    out = tmp / "full"
+    exp, hist, _ = rundir.load(out)
+    for row in (2, 6):
+        params, start, ticks, epoch = rundir.replay_start(out, exp, hist, row, "best")
+        assert isinstance(start, swarm.SwarmState) and start.count == 3
+        _, f, _, _ = swarm.rollout(params, start, ticks)
+        arena = (hist["replica"] == hist["replica"][row]) & (hist["robot.count"] == 3)
+        np.testing.assert_array_equal(np.asarray(f), hist["fitness"][arena, epoch])
+        assert float(np.mean(np.asarray(f))) == pytest.approx(hist["fitness"][arena].mean(axis=0).max(), rel=1e-6)
+
+
+def test_shared_network_clones_robot_0(tmp_path):
+    exp = cfg.load(_write(tmp_path, SWARM.format(network="shared").replace("count = [1, 3]", "count = 3")))
+    g = grid.GridRun(exp)
+    inputs = np.asarray(g.batches[0].params.network.inputs)  # [B, M, n, k]
+    assert (inputs == inputs[:, :1]).all()
+    own = grid.GridRun(cfg.load(_write(tmp_path, SWARM.format(network="own").replace("count = [1, 3]", "count = 3"))))
+    o = np.asarray(own.batches[0].params.network.inputs)
+    assert not (o == o[:, :1]).all()
+    np.testing.assert_array_equal(o[:, 0], inputs[:, 0])  # robot 0's network is the same either way
+    # robot r's key is fold_in(replica key, r)
+    key = grid.replica_keys(3, 40, [0.5], [0], [1])[0]
+    net = bn.random_network(jax.random.split(jax.random.fold_in(key, 2))[0], 40, 0.5)
+    np.testing.assert_array_equal(o[1, 2], np.asarray(net.inputs))
+
+
+def _write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_fingerprints_of_one_robot_configs_are_unchanged():
+    for name in ("authors", "paper"):
+        exp = cfg.load(f"configs/{name}.toml")
+        meta = __import__("json").loads(open(f"results/{name}/metadata.json").read())
+        assert exp.fingerprint() in (meta["fingerprint"], meta.get("fingerprint_v0"))
+
+
+# --------------------------------------------------------------------------- bad input
+BASE = {"experiment": {"preset": "paper"}, "robot": {"physics": "dynamics2d"}}
+
+
+def _err(**tables):
+    d = {k: dict(v) for k, v in BASE.items()}
+    for t, v in tables.items():
+        d.setdefault(t, {}).update(v)
+    with pytest.raises(cfg.ConfigError) as e:
+        cfg.from_dict(d)
+    return str(e.value)
+
+
+def test_bad_robot_counts_and_poses_are_refused_naming_the_field():
+    assert "robot.count = 0: must lie in [1, 256]" in _err(robot={"count": 0})
+    msg = _err(robot={"count": 300})
+    assert "robot.count = 300" in msg
+    msg = _err(robot={"count": 250}, arena={"starts": [[0.0, 0.0, 0.0]] * 250})
+    assert "robot.count = 250: at most 249 robots fit" in msg
+    msg = _err(robot={"count": 40}, arena={"start_pose": "random"})
+    assert "at most 31 robots" in msg and "arena.starts" in msg
+    msg = _err(robot={"count": 2, "physics": "rule"})
+    assert "robot.count = 2 needs robot.physics = 'dynamics2d'" in msg
+    msg = _err(robot={"count": 3}, arena={"starts": [[-1.0, 1.0, 0], [1.0, 1.0, 0]]})
+    assert "needs 3 poses in arena.starts, which lists 2" in msg
+    msg = _err(robot={"count": 2}, arena={"starts": [[-1.0, 1.0, 0], [-1.0, 1.1, 90]]})
+    assert "arena.starts[0] = [-1.0, 1.0, 0.0] and arena.starts[1] = [-1.0, 1.1, 90.0]: the two robots overlap" in msg
+    msg = _err(robot={"count": 2}, arena={"starts": [[-1.0, 1.0, 0], [0.55, 0.0, 0]]})
+    assert "arena.starts[1] = [0.55, 0.0, 0.0]: the robot body" in msg and "box 4" in msg
+    msg = _err(arena={"starts": [[1.0, 1.0]]})
+    assert "arena.starts[0] = [1.0, 1.0]: must be [x, y, heading_degrees]" in msg
+    assert "robot.network = 'clones': allowed values are ['own', 'shared']" in _err(robot={"network": "clones"})
+    assert "robot.physics = 'box2d': allowed values are ['rule', 'dynamics2d']" in _err(robot={"physics": "box2d"})
+
+
+def test_listed_poses_run_in_order():
+    exp = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 1}, "robot": {"physics": "dynamics2d",
+                         "count": 2}, "arena": {"starts": [[-1.0, 1.0, 0], [1.0, -1.0, 90], [0.0, 1.2, 0]]},
+                         "protocol": {"trials": 1, "ticks": 5}})
+    g = grid.GridRun(exp)
+    w = g.batches[0].life.sim.world
+    np.testing.assert_allclose(np.asarray(w.pos[0]), [[-1.0, 1.0], [1.0, -1.0]])
+    np.testing.assert_allclose(np.asarray(w.angle[0]), [0.0, math.pi / 2], atol=1e-7)
+
+
+def test_analyse_and_export_refuse_several_robots(swarm_run):
+    tmp, _ = swarm_run
+    r = bnjax("analyse", str(tmp / "full"), "--out", str(tmp / "an"))
+    assert r.returncode != 0 and "robot.count = 3: `bnjax analyse` works on runs with one robot per arena" in r.stderr
+    r = bnjax("export", str(tmp / "full"), "--replica", "0", "--out", str(tmp / "ex"))
+    assert r.returncode != 0 and "robot.count = 3: `bnjax export`" in r.stderr
+
+
+def test_committed_swarm_configs_validate():
+    exp = cfg.load("configs/swarm/swarm.toml")
+    assert exp.robot_steps == 10 * 5 * 2 * 1200 * 1200 * (1 + 2 + 4 + 8)
+    program = grid.program_of(exp.programs()[0])
+    assert program.protocol.start == robot.START_POSE  # robot 0 at the paper's start pose
+    assert cfg.load("configs/solver/authors_dynamics2d.toml").fingerprint() != cfg.load("configs/authors.toml").fingerprint()
