@@ -1,13 +1,13 @@
 """The command line as a user runs it: run, SIGKILL, resume, report, bad input."""
 
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
+
+from cli_helpers import bnjax, kill_during, run_arrays
 
 CONFIG = """
 [experiment]
@@ -38,10 +38,6 @@ chunk_epochs = 1
 """
 
 
-def bnjax(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "bnjax.cli", *args], capture_output=True, text=True, **kw)
-
-
 def _config(tmp_path, preset="paper", encodings='["direct", "dual"]', trials=12):
     p = tmp_path / f"{preset}.toml"
     p.write_text(CONFIG.format(preset=preset, encodings=encodings, trials=trials))
@@ -57,32 +53,15 @@ def uninterrupted(tmp_path_factory):
     return tmp / "run", cfg
 
 
-def _arrays(run):
-    out = {}
-    for name in ("history.npz", "final.npz"):
-        with np.load(run / name) as f:
-            out.update({f"{name}:{k}": f[k] for k in f.files})
-    return out
-
-
 def test_sigkill_then_resume_is_bit_identical(uninterrupted, tmp_path):
     full, cfg = uninterrupted
     run = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(run), "--no-progress"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240
-    while time.time() < deadline:
-        steps = [int(p.name) for p in (run / "checkpoints").glob("[0-9]*") if p.name.isdigit()] if (run / "checkpoints").exists() else []
-        if steps and max(steps) >= 3:
-            break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    steps = kill_during(cfg, run, 3)
     assert max(steps) < 12, "the run finished before it could be killed"
     r = bnjax("resume", str(run), "--no-progress")
     assert r.returncode == 0, r.stderr
     assert "resuming kill-test at epoch" in r.stdout
-    a, b = _arrays(full), _arrays(run)
+    a, b = run_arrays(full), run_arrays(run)
     assert a.keys() == b.keys()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
@@ -195,7 +174,7 @@ def test_resume_on_another_device_count(uninterrupted, tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3")
     r = bnjax("run", str(cfg), "--out", str(run), "--no-progress", env=env)
     assert r.returncode == 0, r.stderr
-    a, b = _arrays(full), _arrays(run)
+    a, b = run_arrays(full), run_arrays(run)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     shutil.rmtree(run / "checkpoints" / "12")  # back to the checkpoint after epoch 11
@@ -203,6 +182,6 @@ def test_resume_on_another_device_count(uninterrupted, tmp_path):
     r = bnjax("resume", str(run), "--no-progress", env=dict(os.environ, BNJAX_CPU_DEVICES="1"))
     assert r.returncode == 0, r.stderr
     assert "at epoch 11/12" in r.stdout
-    a, b = _arrays(full), _arrays(run)
+    a, b = run_arrays(full), run_arrays(run)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -3,12 +3,12 @@ exported controller, run in a real Lua interpreter on the readings of bnjax's ro
 from the exported start (a stand-in for ARGoS), writes a log that import-log accepts."""
 
 import json
-import subprocess
-import sys
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+
+from cli_helpers import bnjax
 
 pytest.importorskip("lupa")
 
@@ -36,10 +36,6 @@ ticks = 300
 [run]
 chunk_epochs = 2
 """
-
-
-def bnjax(*args):
-    return subprocess.run([sys.executable, "-m", "bnjax.cli", *args], capture_output=True, text=True)
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,8 @@ import pytest
 from bnjax import config as cfg
 from bnjax import rundir
 
+from cli_helpers import bnjax, kill_during, run_arrays
+
 CONFIG = """
 [experiment]
 name = "safety"
@@ -36,22 +38,10 @@ chunk_epochs = 1
 """
 
 
-def bnjax(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "bnjax.cli", *args], capture_output=True, text=True, **kw)
-
-
 def _config(tmp_path, bias="0.5", trials=6, name="c.toml"):
     p = tmp_path / name
     p.write_text(CONFIG.format(bias=bias, trials=trials))
     return p
-
-
-def _arrays(run):
-    out = {}
-    for name in ("history.npz", "final.npz"):
-        with np.load(run / name) as f:
-            out.update({f"{name}:{k}": f[k] for k in f.files})
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -163,28 +153,12 @@ def test_two_runs_into_one_directory_cannot_both_win(tmp_path):
     assert json.loads((out / "metadata.json").read_text())["fingerprint"] == exp.fingerprint()
 
 
-def _kill_during(c, run, min_step):
-    proc = subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(c), "--out", str(run), "--no-progress"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240
-    steps = []
-    while time.time() < deadline:
-        steps = [int(p.name) for p in (run / "checkpoints").glob("[0-9]*") if p.name.isdigit()] \
-            if (run / "checkpoints").exists() else []
-        if steps and max(steps) >= min_step:
-            break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    return steps
-
-
 def test_corrupted_checkpoint_falls_back_and_killed_run_reports(done, tmp_path):
     c = _config(tmp_path, trials=12)
     full = tmp_path / "full"
     assert bnjax("run", str(c), "--out", str(full), "--no-progress").returncode == 0
     run = tmp_path / "killed"
-    steps = _kill_during(c, run, 4)
+    steps = kill_during(c, run, 4)
     assert max(steps) < 12
     # a killed run has no history.npz: report reads its latest checkpoint
     r = bnjax("report", str(run), "--out", str(tmp_path / "partial"), "--no-gif")
@@ -198,7 +172,7 @@ def test_corrupted_checkpoint_falls_back_and_killed_run_reports(done, tmp_path):
     r = bnjax("resume", str(run), "--no-progress")
     assert r.returncode == 0, r.stderr
     assert f"checkpoint {newest} of {run} is unreadable" in r.stdout and "falling back" in r.stdout
-    a, b = _arrays(full), _arrays(run)
+    a, b = run_arrays(full), run_arrays(run)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 

@@ -4,10 +4,6 @@ report, shared networks, and bad input. The kernels against the float64 oracle a
 test_swarm.py; with `--dist loadfile` the two files can run on different workers."""
 
 import math
-import signal
-import subprocess
-import sys
-import time
 
 import jax
 import numpy as np
@@ -16,6 +12,8 @@ import pytest
 from bnjax import config as cfg
 from bnjax import grid, robot, rundir, swarm
 from bnjax import network as bn
+
+from cli_helpers import bnjax, kill_during, run_arrays
 
 
 SWARM = """
@@ -44,19 +42,6 @@ ticks = 60
 [run]
 chunk_epochs = 1
 """
-
-
-def bnjax(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "bnjax.cli", *args], capture_output=True, text=True, **kw)
-
-
-def _arrays(run):
-    out = {}
-    for name in ("history.npz", "final.npz"):
-        with np.load(run / name) as f:
-            out.update({f"{name}:{k}": f[k] for k in f.files})
-    out["results.csv"] = (run / "results.csv").read_bytes()
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -100,21 +85,11 @@ def test_one_robot_cells_equal_a_config_without_the_field(swarm_run, tmp_path):
 def test_killed_run_resumes_bit_for_bit_and_report_draws_it(swarm_run):
     tmp, c = swarm_run
     run = tmp / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(c), "--out", str(run), "--no-progress"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240
-    while time.time() < deadline:
-        steps = [int(p.name) for p in (run / "checkpoints").glob("[0-9]*") if p.name.isdigit()] \
-            if (run / "checkpoints").exists() else []
-        if steps and max(steps) >= 3:
-            break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    kill_during(c, run, 3)
     assert not (run / "history.npz").exists()
     r = bnjax("resume", str(run), "--no-progress")
     assert r.returncode == 0, r.stderr
-    a, b = _arrays(tmp / "full"), _arrays(run)
+    a, b = run_arrays(tmp / "full", csv=True), run_arrays(run, csv=True)
     assert a.keys() == b.keys()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
