@@ -12,11 +12,11 @@ for each network:
   every update, whatever their inputs hold.
 - **needed**: nodes that are not constant and from which the two output nodes can be
   reached through *relevant* inputs (input j of a node is relevant when flipping it changes
-  the node's output for some values of the other inputs). A node outside this set never
-  changes the wheels: every path from it to an output passes through an input the reading
-  node's table ignores. It can change only nodes outside the set, and those only their own
-  kind. Only the needed nodes would have to be updated each tick for the robot's motion,
-  fitness and acceptance to come out the same (not its full node state: history and the
+  the node's output for some values of the other inputs). A node that is neither needed
+  nor constant never changes the wheels: every path from it to an output passes through
+  an input the reading node's table ignores. So if the needed nodes are updated each tick
+  and the constant nodes hold their constants, the robot's motion, fitness and
+  acceptances come out the same (its full node state does not: history and the
   information measures read every node).
 
 A static-shape XLA program updates the same number of nodes for every robot of its batch,
