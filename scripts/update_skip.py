@@ -4,6 +4,7 @@ cannot hear.
     python scripts/update_skip.py [--n 100 1000] [--bias 0.1 0.21 0.5 0.79 0.9]
                                   [--networks 2000] [--seed 1]
     taskset -c 0 python scripts/update_skip.py --cost 700 [--robots 500]
+    python scripts/update_skip.py --tick 700 480 [--robots 1000]
 
 For each (n, bias) it draws `--networks` networks with `bnjax.random_network` and counts,
 for each network:
@@ -23,11 +24,17 @@ A static-shape XLA program updates the same number of nodes for every robot of i
 so what a program per (n, bias) would do is the batch's largest count ("max"); the mean
 is what a per-robot count would do. Fractions of n.
 
-`--cost A` instead times, at n = 1000 on `--robots` random networks, 100 ticks of (medians
-of 5 rounds side by side, ns per node of n): bnjax's update of all n nodes; an update of
-the first A nodes followed by a copy of the rest (what a relabelling, needed nodes first,
-would run); and an update of A nodes from a compacted list followed by a scatter into the
-node values (what it would run without relabelling).
+`--cost A` instead times, at n = 1000 on `--robots` random networks (500), 100 ticks of
+bnjax's update of all n nodes; an update of the first A nodes followed by a copy of the
+rest (what a relabelling, needed nodes first, would run); and an update of A nodes from a
+compacted list followed by a scatter into the node values (what it would run without
+relabelling). Medians of `--rounds` rounds side by side (5), ns per node of n.
+
+`--tick A ...` times the whole tick instead: `robot.rollout`'s trial loop at n = 1000 on
+`--robots` robots (1000; one host device per core, as the CLI runs), 200 ticks, with the
+network update replaced by an update of the first A nodes and a copy of the rest, against
+the plain update, medians of `--rounds` rounds side by side. A timing stand-in only: the
+networks are not relabelled, so what it computes is not the plain path's.
 
 Results are in `results/benchmarks/epyc/update_floor.md`.
 """
@@ -35,15 +42,20 @@ Results are in `results/benchmarks/epyc/update_floor.md`.
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
 import numpy as np
 
-import bnjax  # noqa: F401  (XLA flags first)
+if "--tick" in sys.argv and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +  # one host device per core, as the CLI
+                               f" --xla_force_host_platform_device_count={os.cpu_count()}").strip()
+
+import bnjax  # noqa: E402, F401  (XLA flags first)
 import jax
 import jax.numpy as jnp
 from bnjax import network as bn
-
 from bnjax.network import K_INPUTS, random_network
 
 
@@ -132,6 +144,46 @@ def cost(a_nodes: int, robots: int, n: int = 1000, ticks: int = 100, rounds: int
     return {k: (float(np.median(v)), v) for k, v in times.items()}
 
 
+def tick_cost(counts: list[int], robots: int, n: int = 1000, ticks: int = 200, rounds: int = 5) -> dict:
+    """{A: (median ns a robot-step, rounds)} of the trial loop with the first A nodes
+    updated (A = n: the plain update), side by side (module docstring)."""
+    from bnjax import robot
+    from bnjax.arena import paper_arena
+    from bnjax.sharding import per_device, shard
+
+    if any(not 0 < a <= n for a in counts):
+        raise ValueError(f"--tick counts must be in [1, {n}], got {counts}")
+    keys = jax.random.split(jax.random.key(0), robots)
+    nets = jax.vmap(lambda key: random_network(key, n, 0.21))(keys)
+    params = jax.vmap(lambda net: robot.make_params(net, paper_arena(), jnp.arange(24)))(nets)
+    states = jax.vmap(lambda key: robot.init_state(key, n))(keys)
+    states = jax.vmap(lambda p, s: robot._rollout(p, s, 50)[0])(params, states)  # spread out
+    params, states = shard(params, robots), shard(states, robots)
+    plain = bn.update
+
+    def compiled(a):
+        def first(net, x, inputs_t=None):
+            it = bn.planar_inputs(net) if inputs_t is None else inputs_t
+            return jnp.concatenate([bn._update(it[:, :a], net.tables[:a], x), x[a:]])
+
+        bn.update = plain if a == n else first  # robot.control calls bn.update when traced
+        try:
+            f = per_device(jax.vmap(lambda p, s: robot._rollout(p, s, ticks)[:2]))
+            jax.block_until_ready(f(params, states))
+        finally:
+            bn.update = plain
+        return f
+
+    forms = {a: compiled(a) for a in dict.fromkeys([n, *counts])}
+    times = {a: [] for a in forms}
+    for _ in range(rounds):
+        for a, f in forms.items():
+            t = time.perf_counter()
+            jax.block_until_ready(f(params, states))
+            times[a].append((time.perf_counter() - t) / (ticks * robots) * 1e9)
+    return {a: (float(np.median(v)), v) for a, v in times.items()}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[100, 1000])
@@ -139,11 +191,21 @@ def main(argv=None) -> None:
     ap.add_argument("--networks", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--cost", type=int, metavar="A", help="time the update forms with A of n = 1000 nodes")
-    ap.add_argument("--robots", type=int, default=500)
+    ap.add_argument("--tick", type=int, nargs="+", metavar="A", help="time the trial loop with A of n = 1000 nodes")
+    ap.add_argument("--robots", type=int, help="robots to time (500 for --cost, 1000 for --tick)")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds side by side for --cost and --tick")
     a = ap.parse_args(argv)
+    if a.tick is not None:
+        robots = a.robots or 1000
+        res = tick_cost(a.tick, robots, rounds=a.rounds)
+        base = res[1000][0]
+        print(f"n = 1000, {robots} robots, {jax.device_count()} devices, 200 ticks; ns a robot-step, median of {a.rounds} rounds\n")
+        for k, (med, v) in res.items():
+            print(f"- A = {k}: {med:.0f}, {med / base:.3f} of the plain tick ({', '.join(f'{t:.0f}' for t in v)})")
+        return
     if a.cost is not None:
-        print(f"n = 1000, A = {a.cost}, {a.robots} robots, 100 ticks; ns per node of n, median of 5 rounds\n")
-        for k, (med, v) in cost(a.cost, a.robots).items():
+        print(f"n = 1000, A = {a.cost}, {a.robots or 500} robots, 100 ticks; ns per node of n, median of {a.rounds} rounds\n")
+        for k, (med, v) in cost(a.cost, a.robots or 500, rounds=a.rounds).items():
             print(f"- {k}: {med:.2f} ({', '.join(f'{t:.2f}' for t in v)})")
         return
     print(f"{a.networks} networks a cell, seed {a.seed}; fractions of n\n")
