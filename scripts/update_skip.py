@@ -93,6 +93,10 @@ def needed_nodes(inputs: np.ndarray, rel: np.ndarray, outputs) -> np.ndarray:
 
 
 def counts(n: int, bias: float, networks: int, seed: int) -> dict:
+    """Fractions of n over `networks` networks of n nodes and this bias: the mean count of
+    constant nodes (and its theory (1 - b)^8 + b^8, the outputs' bias 0.5 aside), the
+    largest count of non-constant nodes, and the mean, 99th percentile and largest count
+    of needed ones."""
     keys = jax.random.split(jax.random.key(seed), networks)
     nets = jax.vmap(lambda key: random_network(key, n, bias))(keys)
     inputs, tables, outputs = (np.asarray(a) for a in (nets.inputs, nets.tables, nets.outputs))
