@@ -59,14 +59,10 @@ from bnjax import network as bn
 from bnjax.network import K_INPUTS, random_network
 
 
-def table_bits(tables: np.ndarray, k: int = K_INPUTS) -> np.ndarray:
-    """uint8[..., 2**k] truth-table entries of packed tables [...]."""
-    return ((tables[..., None].astype(np.int64) >> np.arange(2**k)) & 1).astype(np.uint8)
-
-
 def relevant_inputs(bits: np.ndarray, k: int = K_INPUTS) -> np.ndarray:
     """bool[n, k]: whether input j of each node changes its output for some values of the
-    other inputs (table index bit j is input j)."""
+    other inputs; bits: [n, 2**k] table entries (`network.unpack_tables`), index bit j
+    being input j."""
     idx = np.arange(2**k)
     rel = np.zeros(bits.shape[:-1] + (k,), bool)
     for j in range(k):
@@ -102,7 +98,7 @@ def counts(n: int, bias: float, networks: int, seed: int) -> dict:
     inputs, tables, outputs = (np.asarray(a) for a in (nets.inputs, nets.tables, nets.outputs))
     const, need = np.zeros(networks), np.zeros(networks)
     for r in range(networks):
-        rel = relevant_inputs(table_bits(tables[r]))
+        rel = relevant_inputs(bn.unpack_tables(tables[r]))
         nonconst = rel.any(-1)
         const[r] = (~nonconst).sum()
         need[r] = (needed_nodes(inputs[r], rel, outputs[r]) & nonconst).sum()

@@ -52,7 +52,7 @@ def _ours_and_jax(seed, m):
 @given(seed=seeds, m=st.integers(min_value=1, max_value=40))
 def test_split_bits_uniform_equal_jax_random(seed, m):
     ours, ref = _ours_and_jax(np.uint32(seed), m)
-    for o, r in zip(ours, ref):  # bit for bit, the floats compared as their words
+    for o, r in zip(ours, ref, strict=True):  # bit for bit, the floats compared as their words
         np.testing.assert_array_equal(np.asarray(o).view(np.uint32), np.asarray(r).view(np.uint32))
 
 

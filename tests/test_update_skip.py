@@ -27,10 +27,6 @@ def test_relevant_inputs_of_known_tables():
     np.testing.assert_array_equal(skip.relevant_inputs(bits), [[0, 0, 0], [0, 0, 0], [1, 0, 0], [0, 1, 1], [1, 1, 1]])
 
 
-def test_table_bits_unpack_the_packed_table():
-    np.testing.assert_array_equal(skip.table_bits(np.array([0b10101010, 1], np.uint8)), [J & 1, J == 0])
-
-
 def test_needed_nodes_of_a_hand_made_network():
     # outputs 5, 4. Node 5 = x0 (inputs 0, 1, 2: only 0 relevant); node 4 = x3 AND x2
     # (inputs 1, 3, 2: input 1 ignored); node 3 = x0. Node 1 is read only where it is ignored.
@@ -57,7 +53,7 @@ def test_updating_only_the_needed_nodes_keeps_the_outputs(seed, bias):
     n, ticks = 40, 60
     net = bn.random_network(jax.random.key(seed), n, bias)
     inputs, tables = np.asarray(net.inputs), np.asarray(net.tables).astype(np.int64)
-    rel = skip.relevant_inputs(skip.table_bits(tables))
+    rel = skip.relevant_inputs(bn.unpack_tables(tables))
     const = ~rel.any(-1)
     need = skip.needed_nodes(inputs, rel, np.asarray(net.outputs)) & ~const
     const_val = (tables & 1).astype(np.uint8)
