@@ -80,9 +80,9 @@ class ReferenceRobot:
         self.primed = False
 
     # --------------------------------------------------------------- sensing
-    def _ray(self, ox, oy, dx, dy):
+    def _ray(self, ox, oy, dx, dy, boxes, circles):
         best = math.inf
-        for lx, ly, hx, hy in self.boxes:
+        for lx, ly, hx, hy in boxes:
             tmin, tmax = -math.inf, math.inf
             for o, d, lo, hi in ((ox, dx, lx, hx), (oy, dy, ly, hy)):
                 if abs(d) < 1e-12:
@@ -93,7 +93,7 @@ class ReferenceRobot:
                     tmin, tmax = max(tmin, min(t1, t2)), min(tmax, max(t1, t2))
             if tmin <= tmax and tmin >= 0:
                 best = min(best, tmin)
-        for cx, cy, r in self.circles:
+        for cx, cy, r in circles:
             b = dx * (ox - cx) + dy * (oy - cy)
             c = (ox - cx) ** 2 + (oy - cy) ** 2 - r * r
             disc = b * b - c
@@ -105,10 +105,14 @@ class ReferenceRobot:
 
     def readings(self):
         out = []
+        # Python floats, not NumPy scalars: the same float64 values and operations, and
+        # about 5x faster in these scalar loops (the closed-loop tests run the oracle for
+        # tens of thousands of robot-ticks)
+        boxes, circles = self.boxes.tolist(), self.circles.tolist()
         for s in range(NUM_SENSORS):
             a = self.h + sensor_angle(s)
             dx, dy = math.cos(a), math.sin(a)
-            d = self._ray(self.x + RADIUS * dx, self.y + RADIUS * dy, dx, dy)
+            d = self._ray(self.x + RADIUS * dx, self.y + RADIUS * dy, dx, dy, boxes, circles)
             if d > RAY_LENGTH:
                 out.append(0.0)
             elif d < NEAR:
@@ -118,12 +122,12 @@ class ReferenceRobot:
         return np.array(out)
 
     # --------------------------------------------------------------- physics
-    def _solve(self, wx, wy):
+    def _solve(self, wx, wy, boxes, circles):
         obstacles = []
-        for lx, ly, hx, hy in self.boxes:
+        for lx, ly, hx, hy in boxes:
             px, py = min(max(self.x, lx), hx), min(max(self.y, ly), hy)
             obstacles.append((self.x - px, self.y - py, math.hypot(self.x - px, self.y - py)))
-        for cx, cy, r in self.circles:
+        for cx, cy, r in circles:
             dc = math.hypot(self.x - cx, self.y - cy)
             obstacles.append((self.x - cx, self.y - cy, dc - r, dc))
         for ob in obstacles:
@@ -145,11 +149,12 @@ class ReferenceRobot:
         v, omega = (vl + vr) / 2, (vr - vl) / AXLE
         tx, ty = v * math.cos(self.h), v * math.sin(self.h)
         dt = DT / SUBSTEPS
+        boxes, circles = self.boxes.tolist(), self.circles.tolist()  # Python floats (see readings)
         for _ in range(SUBSTEPS):
             self.x += self.vx * dt
             self.y += self.vy * dt
             self.h += self.wb * dt
-            self.vx, self.vy = self._solve(tx, ty)
+            self.vx, self.vy = self._solve(tx, ty, boxes, circles)
             self.wb = omega
         if self.h > math.pi:
             self.h -= 2 * math.pi
@@ -170,11 +175,12 @@ class ReferenceRobot:
         if self.primed:
             for s, node in enumerate(self.coupling):  # in sensor order: the highest wins
                 self.nodes[node] = self.bits[s]
-            x, new = self.nodes, np.zeros_like(self.nodes)
-            for i in range(len(x)):  # MODEL.md: index = x1 + 2*x2 + 4*x3 (k inputs: sum of x_j 2^(j-1))
-                index = sum(int(x[src]) << j for j, src in enumerate(self.inputs[i]))
-                new[i] = self.tables[i, index]
-            self.nodes = new
+            x, tables, new = self.nodes.tolist(), self.tables.tolist(), []  # Python ints (see readings)
+            for i, sources in enumerate(self.inputs.tolist()):
+                # MODEL.md: index = x1 + 2*x2 + 4*x3 (k inputs: sum of x_j 2^(j-1))
+                index = sum(x[src] << j for j, src in enumerate(sources))
+                new.append(tables[i][index])
+            self.nodes = np.array(new, np.uint8)
             out = [self.nodes[self.outputs[0]], self.nodes[self.outputs[1]]]
             self.wheels = [int(o == 0) if self.dual else int(o == 1) for o in out]
 
