@@ -139,9 +139,9 @@ def rows_of(cells: list, replicas: tuple[int, ...], cell_ids: list[int]) -> dict
     return out
 
 
-@partial(jax.jit, static_argnames=("program",))
 def build_batch(keys, rows: dict, program: Program, arena: Arena):
-    """Networks, params and lives of a batch of replicas (arenas).
+    """Networks, params and lives of a batch of replicas (arenas). Jitted: `make_batch`
+    calls it through `build_batch_jit`.
 
     Args:
       keys: [B] replica keys; rows: dict of float32[B] traced values and bool[B] "dual".
@@ -179,6 +179,23 @@ def build_batch(keys, rows: dict, program: Program, arena: Arena):
     return jax.vmap(one)(keys, rows)
 
 
+#: `build_batch` compiled as every program is, and with LLVM's optimisation off
+#: (`xla_backend_optimization_level` 0). The build runs once a run; its many threefry
+#: draws make it slow to compile (2.8-5.5 s a program on the 2-core EPYC, about as long as
+#: the chunk of epochs) and fast to run. Unoptimised it compiles in 0.9-1.5 s and runs
+#: about 3.7x slower. Measured (compile + run): 1.3 s against 2.8-3.0 s for the `authors`
+#: grid's programs (500 rows), 2.8 against 3.4 s for 10000 rows of n = 100 (the limit
+#: below), 9.2 against 4.2 s for 10000 rows of n = 1000 (so those take the optimised build).
+#: XLA sets no fast-math flags, and LLVM keeps IEEE arithmetic at every level, so the two
+#: give the same arrays bit for bit: tests/test_grid.py checks it, and so did every program
+#: of configs/paper.toml and configs/authors.toml at full size. Only the time differs.
+build_batch_jit = jax.jit(build_batch, static_argnames=("program",))
+build_batch_quick = jax.jit(build_batch, static_argnames=("program",),
+                            compiler_options={"xla_backend_optimization_level": 0})
+#: Batches of at most this many node tables (rows x robots x n) take `build_batch_quick`.
+QUICK_BUILD_NODES = 1_000_000
+
+
 def make_batch(exp: cfg.Experiment, cells: list, cell_ids: list[int], program: Program, arena: Arena,
                take: np.ndarray | None = None):
     """(rows, params, life) of one program's batch; `take`: only these rows of it, in
@@ -192,7 +209,8 @@ def make_batch(exp: cfg.Experiment, cells: list, cell_ids: list[int], program: P
     keys = replica_keys(exp.seed, program.n, rows["bias"], rows["encoding"], rows["replica"])
     traced = {k: jnp.asarray(rows[k], jnp.float32) for k in TRACED}
     traced["dual"] = jnp.asarray(rows["encoding"] == 1)
-    params, life, placed = build_batch(keys, traced, program, arena)
+    build = build_batch_quick if len(keys) * program.robots * program.n <= QUICK_BUILD_NODES else build_batch_jit
+    params, life, placed = build(keys, traced, program, arena)
     if placed is not None and not bool(np.all(placed)):
         a, r = map(int, np.argwhere(~np.asarray(placed))[0])
         cells_all = exp.cells()

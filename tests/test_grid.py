@@ -149,6 +149,37 @@ def test_noise_stream_is_a_program_field(full):
     assert exp_of(sensing__noise_stream="threefry").fingerprint() == full.exp.fingerprint()
 
 
+@pytest.mark.parametrize("tables", [
+    dict(robot__physics="dynamics2d", arena__start_pose="random"),  # one robot, a random start pose
+    dict(robot__count=3, robot__physics="dynamics2d", arena__start_pose="random", network__bias=0.5,
+         sensing__encoding="direct"),  # an arena of 3 robots placed apart
+])
+def test_quick_build_is_the_full_build_bit_for_bit(tables, monkeypatch):
+    """Small batches build with LLVM's optimisation off (`grid.build_batch_quick`): the
+    same networks, couplings, poses, keys and lives as the optimised build."""
+    exp = exp_of(**tables)
+    cells = exp.cells()
+    program, arena = grid.program_of(cells, None), grid.arena_of(cells[0])
+    calls = []
+
+    def spy(name):
+        fn = getattr(grid, name)
+        return lambda *a: calls.append(name) or fn(*a)
+
+    for name in ("build_batch_quick", "build_batch_jit"):
+        monkeypatch.setattr(grid, name, spy(name))
+    built = {}
+    for name, limit in (("quick", 10**9), ("full", 0)):
+        monkeypatch.setattr(grid, "QUICK_BUILD_NODES", limit)
+        leaves = jax.tree.leaves(grid.make_batch(exp, cells, list(range(len(cells))), program, arena))
+        built[name] = [np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
+                       for x in leaves]
+    assert calls == ["build_batch_quick", "build_batch_jit"]
+    assert len(built["quick"]) == len(built["full"]) > 10
+    for a, b in zip(built["quick"], built["full"], strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+
+
 def test_auto_block_sizes():
     """About 8 MiB of network state (8 bytes a node) per block, 256..4096 robots, whole arenas."""
     from bnjax import blocks
