@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from functools import partial
 
 import jax
 import jax.numpy as jnp
