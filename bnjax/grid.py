@@ -185,9 +185,10 @@ def build_batch(keys, rows: dict, program: Program, arena: Arena):
 #: about 3.7x slower. Measured (compile + run): 1.3 s against 2.8-3.0 s for the `authors`
 #: grid's programs (500 rows), 2.8 against 3.4 s for 10000 rows of n = 100 (the limit
 #: below), 9.2 against 4.2 s for 10000 rows of n = 1000 (so those take the optimised build).
-#: XLA sets no fast-math flags, and LLVM keeps IEEE arithmetic at every level, so the two
-#: give the same arrays bit for bit: tests/test_grid.py checks it, and so did every program
-#: of configs/paper.toml and configs/authors.toml at full size. Only the time differs.
+#: XLA's CPU fast math is off by default (`xla_cpu_enable_fast_math`) and LLVM keeps IEEE
+#: arithmetic at every optimisation level, so the two give the same arrays bit for bit:
+#: tests/test_grid.py checks it, and so did every program of configs/paper.toml and
+#: configs/authors.toml at full size, under JAX 0.10.2 (and the test under 0.12.1).
 build_batch_jit = jax.jit(build_batch, static_argnames=("program",))
 build_batch_quick = jax.jit(build_batch, static_argnames=("program",),
                             compiler_options={"xla_backend_optimization_level": 0})
