@@ -105,9 +105,9 @@ class ReferenceRobot:
 
     def readings(self):
         out = []
-        # Python floats, not NumPy scalars: the same float64 values and operations, and
-        # about 5x faster in these scalar loops (the closed-loop tests run the oracle for
-        # tens of thousands of robot-ticks)
+        # Python floats, not NumPy scalars: the same float64 values and operations; the
+        # oracle runs 1.6x faster for one robot and 1.9x in an 8-robot arena (the
+        # closed-loop tests run it for tens of thousands of robot-ticks)
         boxes, circles = self.boxes.tolist(), self.circles.tolist()
         for s in range(NUM_SENSORS):
             a = self.h + sensor_angle(s)
