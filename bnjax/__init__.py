@@ -6,14 +6,27 @@ the same robot can round differently in a batch of 1 and a batch of 8 (measured:
 1-ulp difference in a heading's compensation term at tick 41 that became a different
 fitness value later). bnjax therefore caps XLA's CPU instruction set at AVX (no FMA
 instructions) unless XLA_FLAGS already sets `--xla_cpu_max_isa` or BNJAX_CPU_FMA=1.
-The cap must be in place before JAX initialises its CPU backend: import bnjax before
-running any JAX computation. It has no effect on GPUs.
+bnjax also turns off XLA's YNNPACK fusions (`--xla_cpu_experimental_ynn_fusion_type=`)
+unless XLA_FLAGS already sets that flag, BNJAX_CPU_FMA=1 or BNJAX_CPU_YNN=1. XLA hands
+some reductions to YNNPACK, a library that picks its own kernels for the CPU it finds,
+whatever the ISA cap says, and only from some array size on: its sum of two products is
+a fused multiply-add, so a replica's numbers could depend on its batch's size. With
+YNNPACK off, every grid checked gave the same histories as before, and the analysis
+measures differ in their last digits (README, "YNNPACK fusions"; BNJAX_CPU_YNN=1
+reproduces the older ones).
+The flags must be in place before JAX initialises its CPU backend: import bnjax before
+running any JAX computation. They have no effect on GPUs.
 """
 
 import os as _os
 
-if _os.environ.get("BNJAX_CPU_FMA", "0") != "1" and "xla_cpu_max_isa" not in _os.environ.get("XLA_FLAGS", ""):
-    _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " --xla_cpu_max_isa=AVX").strip()
+if _os.environ.get("BNJAX_CPU_FMA", "0") != "1":
+    _flags = _os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_max_isa" not in _flags:
+        _flags += " --xla_cpu_max_isa=AVX"
+    if "xla_cpu_experimental_ynn_fusion_type" not in _flags and _os.environ.get("BNJAX_CPU_YNN", "0") != "1":
+        _flags += " --xla_cpu_experimental_ynn_fusion_type="
+    _os.environ["XLA_FLAGS"] = _flags.strip()
 
 __version__ = "0.1.0"
 

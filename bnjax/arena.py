@@ -65,7 +65,7 @@ class Arena:
         the boxes (under vmap, contiguous [B] vector operations); the k nearest by
         repeated argmin (a reduction, so XLA computes the distances once into it); their
         ascending order by a min/max sorting network. The array form (`nearest_plain`)
-        computes the distances as a [B, nb, 2] clip and sum that XLA's CPU backend hands
+        computes the distances as a [B, nb, 2] clip and sum that XLA's CPU backend handed
         to YNNPACK, and orders the indices with a comparator sort: together 41 % of a
         physics tick on the Xeon (issue 15, `perf` and `jax.profiler`). Alone, as
         `scripts/profile_tick.py` times them, this form takes 16 ns a robot-tick on one
@@ -73,11 +73,13 @@ class Arena:
         minimum and ranks) took 248, as XLA recomputed it inside each of the 4k gathers
         that `nearby` feeds.
 
-        The squared distances may round differently from the array form's (YNNPACK's
-        kernels ignore `--xla_cpu_max_isa`). That can only swap the k-th and (k+1)-th
-        boxes at equal distance to within rounding; both then lie beyond a culled
-        tick's reach (`cull_reach` holds at most k boxes, and the reaches in use keep
-        1 cm from it), so no number changes."""
+        The squared distances may round differently from the array form's where XLA
+        hands that form's sum to YNNPACK, whose kernels ignore `--xla_cpu_max_isa`
+        (under BNJAX_CPU_FMA=1 or BNJAX_CPU_YNN=1; bnjax turns YNNPACK's fusions off
+        otherwise). That can only swap the k-th and (k+1)-th boxes at equal distance to
+        within rounding; both then lie beyond a culled tick's reach (`cull_reach` holds
+        at most k boxes, and the reaches in use keep 1 cm from it), so no number
+        changes."""
         d2 = []
         for j in range(self.num_boxes):
             dx = pos[0] - jnp.clip(pos[0], self.box_lo[j, 0], self.box_hi[j, 0])

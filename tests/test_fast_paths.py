@@ -248,3 +248,16 @@ def test_rewire_sensors_with_the_fast_pick_equals_the_plain_pick(monkeypatch):
     plain = [proposals("distinct_uncoupled", True), proposals("with_replacement", False)]
     for a, b in zip(jax.tree.leaves(fast), jax.tree.leaves(plain)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="YNNPACK is XLA's CPU backend")
+def test_no_reduction_is_handed_to_ynnpack():
+    """bnjax turns XLA's YNNPACK fusions off on import (bnjax/__init__.py), so reductions
+    stay in XLA's own loops. With them on, XLA hands YNNPACK the per-tick maximum reading of
+    a batch of 1048 robots (the `paper` grid's blocks) and the plain robot-robot rays'
+    size-2 dot products; the program text names each such fusion `__ynn_fusion`."""
+    p_max = jax.jit(lambda r: r.max(axis=1))
+    dot = jax.jit(lambda d, oc: jnp.sum(d[:, :, None] * oc, axis=-1))
+    texts = [p_max.lower(jnp.zeros((1048, 24), jnp.float32)).compile().as_text(),
+             dot.lower(jnp.zeros((8, 24, 2), jnp.float32), jnp.zeros((8, 24, 16, 2), jnp.float32)).compile().as_text()]
+    assert all("reduce(" in t and "__ynn_fusion" not in t for t in texts)

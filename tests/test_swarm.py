@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from bnjax import config as cfg
@@ -21,7 +21,6 @@ from bnjax.constants import FOOTBOT
 from bnjax.reference import ReferenceRobot
 from bnjax.reference_dynamics2d import ReferenceSwarm
 
-JAX_VERSION = tuple(int(x) for x in jax.__version__.split(".")[:2])
 
 ARENA = paper_arena()
 BOXES = reference.paper_boxes()
@@ -186,6 +185,11 @@ def readings_both():
 @given(st.lists(st.tuples(st.floats(-0.45, 0.45), st.floats(-0.45, 0.45), st.floats(-math.pi, math.pi)),
                 min_size=8, max_size=8),
        st.floats(-0.01, 0.01), st.floats(-0.3, 0.3))
+# Seven robots on one spot and one 0.25 m north of them: with XLA's YNNPACK fusions on, the
+# plain form's size-2 dot product went to YNNPACK and robot 7's ray 18 read 0.11902179
+# against the op-by-op 0.11902177 (a hit distance one ulp off), under JAX 0.10.2 as under
+# 0.12.1. bnjax turns those fusions off (bnjax/__init__.py); this case stays in the test.
+@example(poses=[(0.0, 0.0, 0.0)] * 7 + [(0.0, 0.25, 0.0)], shift=0.0, turn=0.0)
 def test_fast_readings_equal_the_plain_form(readings_both, poses, shift, turn):
     """The fast all-robots ray test (`robots_hits`) gives every reading of the plain form
     (`robot_hits` vmapped over robots) bit for bit, for 8 robots crowded into 0.9 m x 0.9 m
@@ -194,18 +198,7 @@ def test_fast_readings_equal_the_plain_form(readings_both, poses, shift, turn):
     grip = np.broadcast_to(np.float32([shift, -shift, turn]), (8, 3))
     fast, plain = (np.asarray(x) for x in readings_both(poses, grip))
     assume((plain > 0).any())  # some robot sees another (or an obstacle)
-    if JAX_VERSION >= (0, 12):
-        # JAX 0.12's XLA rounds the plain form differently inside this jit: a hit distance
-        # one ulp off in rare rays (0.08429786 against 0.084297866 m in the first case
-        # hypothesis found; the fast form is the value op by op, as under JAX 0.10 and 0.11,
-        # where the forms agree bit for bit). The optimised HLO is the same up to layouts,
-        # with no FMA (README, "Which JAX"). An ulp of b or c in t = -b - sqrt(b^2 - c)
-        # moves t by at most sqrt(a few ulp of b^2 <= 0.09) ~ 2e-4 m (a grazing ray), and
-        # a reading by at most 1.2x that: the bound below. A wrong mask or circle moves
-        # readings by more than 0.1.
-        np.testing.assert_allclose(fast, plain, rtol=0, atol=1e-3)
-    else:
-        np.testing.assert_array_equal(fast, plain)
+    np.testing.assert_array_equal(fast, plain)
 
 
 def test_gripper_circle_is_seen_and_a_ray_starting_inside_sees_nothing():
