@@ -139,8 +139,8 @@ def rows_of(cells: list, replicas: tuple[int, ...], cell_ids: list[int]) -> dict
 
 
 def build_batch(keys, rows: dict, program: Program, arena: Arena):
-    """Networks, params and lives of a batch of replicas (arenas). Jitted: `make_batch`
-    calls it through `build_batch_jit`.
+    """Networks, params and lives of a batch of replicas (arenas). Plain: `make_batch`
+    calls one of its two compiled forms, `build_batch_quick` or `build_batch_jit`.
 
     Args:
       keys: [B] replica keys; rows: dict of float32[B] traced values and bool[B] "dual".

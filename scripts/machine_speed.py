@@ -8,7 +8,7 @@ the node update (most of an n = 1000 tick) ran at 1.9x the Xeon's time in single
 machine or the minute. This samples the same work again and again: every GAP seconds,
 bnjax's `network.update` scanned over 50 ticks of 200 networks of n = 1000 (one
 compiled program, as the grid runs it) and the Numba loop's update in the same order
-(`scripts/update_cost.py`'s "numba per tick"), each a median of 5 runs, in ns a node
+(`numba_loop.update_per_tick`, `scripts/update_cost.py`'s "numba per tick"), each a median of 5 runs, in ns a node
 update. It prints every sample and the percentiles of each, and writes them as CSV with
 `--out`. Nothing else should run meanwhile.
 
@@ -34,7 +34,7 @@ N, B, T, ROUNDS = 1000, 200, 50, 5
 
 def programs():
     """(bnjax, numba): two callables that each run T synchronous updates of B networks."""
-    from numba import njit
+    from numba_loop import update_per_tick
 
     nets = jax.vmap(lambda k: bn.random_network(k, N, 0.5))(jax.random.split(jax.random.key(0), B))
     x0 = jax.random.bernoulli(jax.random.key(1), 0.5, (B, N)).astype(jnp.uint8)
@@ -44,23 +44,12 @@ def programs():
     def scan(planar, tables, x):
         return jax.lax.scan(lambda c, _: (jax.vmap(bn._update)(planar, tables, c), None), x, None, length=T)[0]
 
-    @njit(cache=False)
-    def per_tick(inputs, tables, x, ticks):
-        y = np.empty_like(x)
-        for _ in range(ticks):
-            for r in range(x.shape[0]):
-                for i in range(x.shape[1]):
-                    idx = x[r, inputs[r, i, 0]] | (x[r, inputs[r, i, 1]] << 1) | (x[r, inputs[r, i, 2]] << 2)
-                    y[r, i] = (tables[r, i] >> idx) & 1
-            x, y = y, x
-        return x
-
     inputs_np, tables_np, x_np = np.asarray(nets.inputs), np.asarray(tables), np.asarray(x0)
     want = np.asarray(scan(planar, tables, x0))
-    got = per_tick(inputs_np, tables_np, x_np.copy(), T)
+    got = update_per_tick(inputs_np, tables_np, x_np, T)
     assert np.array_equal(want, got), "the Numba loop does not give bnjax's update"
     return (lambda: jax.block_until_ready(scan(planar, tables, x0)),
-            lambda: per_tick(inputs_np, tables_np, x_np.copy(), T))
+            lambda: update_per_tick(inputs_np, tables_np, x_np, T))
 
 
 def ns_per_node(fn) -> float:

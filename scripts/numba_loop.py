@@ -3,7 +3,8 @@
 This stands for the best a user could hand-write on a CPU (the `bench` extra). Same
 model as bnjax: ARGoS physics with 10 substeps and carried velocity, 24-ray sensing of
 boxes, uniform noise, fitness, sensor overwrite (highest sensor wins) and the network
-update. Used only by scripts/benchmark.py.
+update. Used by scripts/benchmark.py; `update_per_tick`, the network update alone, by
+scripts/update_cost.py and scripts/machine_speed.py.
 """
 
 import math
@@ -22,6 +23,22 @@ A_READ = 0.0100527
 B_READ = 0.000163144
 THETA = 0.1
 ANGLES = np.array([math.pi / 24 + s * math.pi / 12 for s in range(24)])
+
+
+@njit(cache=False)
+def update_per_tick(inputs, tables, x0, ticks):
+    """`ticks` synchronous updates of every robot's network, every robot each tick (bnjax's
+    order): uint8[B, n] node values x0 (not modified), int[B, n, 3] inputs, uint8[B, n]
+    truth tables (bit i is the output for input index i). Returns the node values."""
+    a = x0.copy()
+    b = np.empty_like(a)
+    for _ in range(ticks):
+        for r in range(a.shape[0]):
+            for i in range(a.shape[1]):
+                idx = a[r, inputs[r, i, 0]] + 2 * a[r, inputs[r, i, 1]] + 4 * a[r, inputs[r, i, 2]]
+                b[r, i] = (tables[r, i] >> idx) & 1
+        a, b = b, a
+    return a
 
 
 @njit(parallel=True, fastmath=False, cache=False)

@@ -180,19 +180,9 @@ def main():
                 out[r] = a
             return out
 
-        @njit(cache=False)
-        def per_tick(inputs, tables, x0, T):
-            a = x0.copy()
-            b = np.empty_like(a)
-            for _ in range(T):
-                for r in range(a.shape[0]):
-                    for i in range(a.shape[1]):
-                        idx = a[r, inputs[r, i, 0]] + 2 * a[r, inputs[r, i, 1]] + 4 * a[r, inputs[r, i, 2]]
-                        b[r, i] = (tables[r, i] >> idx) & 1
-                a, b = b, a
-            return a
+        from numba_loop import update_per_tick
 
-        for name, f in [("numba per robot", per_robot), ("numba per tick", per_tick)]:
+        for name, f in [("numba per robot", per_robot), ("numba per tick", update_per_tick)]:
             assert (f(inputs, tab, x, T) == ref).all(), name
             ts = []
             for _ in range(5):
