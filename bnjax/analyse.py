@@ -56,6 +56,10 @@ AUTO_INTERNAL_NODES = (4, 3, 2)
 #: Settings that change the numbers: a rerun into the same directory must repeat them.
 COMPARED = ("run_fingerprint", "rows", "trials", "history", "estimator", "surrogates", "derrida_samples",
             "attractor_starts", "max_steps", "internal_nodes", "seed", "batch")
+#: The same, where the analysis recorded them (older ones did not): the JAX version and the
+#: XLA CPU flags (`rundir.xla_cpu_flags`) change the measures' last digits (README,
+#: "YNNPACK fusions"), so a continued analysis must keep them to equal an uninterrupted one.
+COMPARED_IF_RECORDED = ("jax", "xla_cpu_flags")
 
 #: Measure columns and their meaning (the figures plot every one of them).
 MEASURES = {
@@ -716,7 +720,8 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                 "trials": trials, "history": history, "estimator": estimator, "surrogates": surrogates,
                 "derrida_samples": derrida_samples, "attractor_starts": attractor_starts, "max_steps": max_steps,
                 "internal_nodes": m, "internal_nodes_asked": internal_nodes, "seed": seed, "batch": batch,
-                "strict": strict, "min_per_bin": analysis.MIN_PER_BIN}
+                "strict": strict, "min_per_bin": analysis.MIN_PER_BIN, "jax": jax.__version__,
+                "xla_cpu_flags": rundir.xla_cpu_flags() if jax.default_backend() == "cpu" else None}
 
     out = Path(out) if out is not None else run_dir / "analysis"
     _prepare_out(out)
@@ -854,9 +859,13 @@ def _load_progress(out: Path, settings: dict) -> dict:
         raise rundir.RunDirError(f"{p} is not valid JSON ({e}); delete it to start the analysis again") from None
     old = state.get("settings", {})
     diff = [k for k in COMPARED if old.get(k) != settings.get(k)]
+    diff += [k for k in COMPARED_IF_RECORDED if k in old and old[k] != settings.get(k)]
     if diff:
-        what = "; ".join(f"{k} = {_short(old.get(k))} there, {_short(settings.get(k))} now" for k in diff)
-        raise ValueError(f"{out} holds an analysis with other settings ({what}); rerun with the same settings to "
+        show = {k: json.dumps if k in COMPARED_IF_RECORDED else _short for k in diff}  # flags in full
+        what = "; ".join(f"{k} = {show[k](old.get(k))} there, {show[k](settings.get(k))} now" for k in diff)
+        how = ("the same settings" if not set(diff) & set(COMPARED_IF_RECORDED) else
+               "the same settings, JAX version and XLA_FLAGS / BNJAX_CPU_FMA / BNJAX_CPU_YNN")
+        raise ValueError(f"{out} holds an analysis with other settings ({what}); rerun with {how} to "
                          "continue it, or give another --out")
     return state
 

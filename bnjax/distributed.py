@@ -292,16 +292,17 @@ def report_status(what: str, error: str | None, timeout_s: int = DEFAULT_TIMEOUT
         raise DistributedError("; ".join(f"process {p} could not {what} the run: {v}" for p, v in failed))
 
 
-def agree(name: str, value: str, timeout_s: int = DEFAULT_TIMEOUT_S) -> None:
+def agree(name: str, value: str, timeout_s: int = DEFAULT_TIMEOUT_S,
+          hint: str = "start every process with the same config and run directory") -> None:
     """Every process publishes `value` under `name`; all must be equal, else every process
-    raises a DistributedError listing each process's value. One process: nothing."""
+    raises a DistributedError listing each process's value, then `hint`. One process:
+    nothing."""
     if jax.process_count() == 1:
         return
     values = _exchange(name, value, timeout_s)
     if len(set(values)) > 1:
         listed = "; ".join(f"process {p}: {v}" for p, v in enumerate(values))
-        raise DistributedError(f"the processes disagree on the {name} ({listed}); start every process with the "
-                               "same config and run directory")
+        raise DistributedError(f"the processes disagree on the {name} ({listed}); {hint}")
 
 
 def process_mesh() -> jax.sharding.Mesh:

@@ -189,6 +189,18 @@ def prepare_new(out: str | Path) -> Path:
     return out
 
 
+def xla_cpu_flags(flags: str | None = None) -> str:
+    """The XLA flags that decide how the CPU backend rounds: every `--xla_cpu_*` entry of
+    `flags` (default: this process's XLA_FLAGS, as bnjax set them on import), in order,
+    space-separated; "" where there are none (XLA's defaults, e.g. BNJAX_CPU_FMA=1).
+    bnjax's default is "--xla_cpu_max_isa=AVX --xla_cpu_experimental_ynn_fusion_type="
+    (README, "Determinism"). Other flags (such as the host device count) are left out:
+    they change no number. A run and an analysis record this (`versions.xla_cpu_flags`)
+    beside the JAX version, and a resume compares both (`check_jax`)."""
+    text = os.environ.get("XLA_FLAGS", "") if flags is None else flags
+    return " ".join(f for f in text.split() if f.startswith("--xla_cpu_"))
+
+
 def versions() -> dict:
     import jax
     import matplotlib
@@ -200,28 +212,40 @@ def versions() -> dict:
 
     return {"bnjax": bnjax.__version__, "jax": jax.__version__, "numpy": np.__version__,
             "optax": optax.__version__, "orbax-checkpoint": orbax.checkpoint.__version__,
-            "scipy": scipy.__version__, "matplotlib": matplotlib.__version__, "python": platform.python_version()}
+            "scipy": scipy.__version__, "matplotlib": matplotlib.__version__, "python": platform.python_version(),
+            "xla_cpu_flags": xla_cpu_flags()}
 
 
-def check_jax(out: Path, meta: dict, allow: bool = False) -> tuple[str, str] | None:
+def check_jax(out: Path, meta: dict, allow: bool = False) -> list[dict]:
     """Refuse (RunDirError) to resume a run under another JAX version than the one that
-    started it (metadata.json `versions.jax`), unless `allow`; then return (its version,
-    this one) for the metadata's `jax_changes`. None when they agree or the run predates
-    the record. A run's numbers are bit for bit those of one XLA: JAX 0.12's CPU sin and
-    cos are correctly rounded where earlier versions called glibc's (they differ on about
-    1% of float32 arguments), so a run continued under it would not equal an
-    uninterrupted one (README, "Which JAX")."""
+    started it (metadata.json `versions.jax`), or, on the CPU, under other XLA CPU flags
+    (`versions.xla_cpu_flags`, `xla_cpu_flags`), unless `allow`; then return the changes
+    for the metadata's `jax_changes`: {"from", "to"} for the JAX version, {"field":
+    "xla_cpu_flags", "from", "to"} for the flags. [] when they agree or the run predates
+    the record. A run's numbers are bit for bit those of one XLA and one set of CPU flags:
+    JAX 0.12's CPU sin and cos are correctly rounded where earlier versions called glibc's
+    (they differ on about 1% of float32 arguments), and without bnjax's FMA cap or with
+    YNNPACK's fusions some sums round differently, so a run continued so would not equal an
+    uninterrupted one (README, "Which JAX", "Determinism")."""
     import jax
 
-    was = (meta.get("versions") or {}).get("jax")
-    if was is None or was == jax.__version__:
-        return None
-    if not allow:
-        raise RunDirError(f"{out} was started with JAX {was}; this is JAX {jax.__version__}. Another XLA may round "
-                          "some float operations differently, so the rest of the run would not equal an "
-                          f"uninterrupted run bit for bit. Resume it with JAX {was}, or pass --allow-jax-change to "
-                          "continue anyway (metadata.json then records the change and its epoch)")
-    return was, jax.__version__
+    recorded = meta.get("versions") or {}
+    changes, why = [], []
+    was = recorded.get("jax")
+    if was is not None and was != jax.__version__:
+        changes.append({"from": was, "to": jax.__version__})
+        why.append(f"was started with JAX {was}; this is JAX {jax.__version__}")
+    flags, now = recorded.get("xla_cpu_flags"), xla_cpu_flags()
+    if flags is not None and flags != now and meta.get("platform", "cpu") == "cpu" and jax.default_backend() == "cpu":
+        changes.append({"field": "xla_cpu_flags", "from": flags, "to": now})
+        why.append(f"was started with the XLA CPU flags {flags!r} (versions.xla_cpu_flags); this process has "
+                   f"{now!r} (XLA_FLAGS, BNJAX_CPU_FMA, BNJAX_CPU_YNN)")
+    if changes and not allow:
+        raise RunDirError(f"{out} {'; and it '.join(why)}. Another XLA, or other CPU flags, may round some float "
+                          "operations differently, so the rest of the run would not equal an uninterrupted run bit "
+                          "for bit. Resume it as it was started, or pass --allow-jax-change to continue anyway "
+                          "(metadata.json then records the change and its epoch)")
+    return changes
 
 
 def cpu_model() -> str:

@@ -68,9 +68,15 @@ def _primary() -> bool:
 
 def _agree_on(exp: cfg.Experiment, out) -> None:
     """Under `bnjax.distributed`: every process must run the same config on the same
-    directory (a DistributedError on every process otherwise, before any compute)."""
+    directory, with the same JAX and XLA CPU flags (a DistributedError on every process
+    otherwise, before any compute): each process computes its own replicas, so one with
+    other rounding would give numbers that no one-process run gives."""
     distributed.agree("config fingerprint", exp.fingerprint())
     distributed.agree("run directory", str(Path(out).absolute()))
+    distributed.agree("JAX version", jax.__version__, hint="install the same JAX for every process")
+    if jax.default_backend() == "cpu":
+        distributed.agree("XLA CPU flags", repr(rundir.xla_cpu_flags()),
+                          hint="give every process the same XLA_FLAGS, BNJAX_CPU_FMA and BNJAX_CPU_YNN")
 
 
 class Run:
@@ -86,7 +92,7 @@ class Run:
         self.lock = lock
         self.grid = GridRun(exp)
         self.resumed_from = None
-        self.jax_change = None  # (from, to) when resumed under another JAX version (allowed)
+        self.jax_change = None  # [{"from", "to"}, ...] when resumed under another JAX or CPU flags (allowed)
 
     @property
     def epoch(self) -> int:
@@ -127,7 +133,8 @@ class Run:
 
         Refuses a changed config, metadata without a fingerprint, checkpoints of another
         config, (unless `restart`) a run whose checkpoints are gone, and (unless
-        `allow_jax_change`) a run started under another JAX version (`rundir.check_jax`).
+        `allow_jax_change`) a run started under another JAX version or other XLA CPU
+        flags (`rundir.check_jax`).
         A checkpoint that cannot be read falls back to the previous kept one, with a note.
         """
         out = Path(out)
@@ -191,9 +198,8 @@ class Run:
         t_start = time.perf_counter()
         if jax.process_count() > 1 or "process_count" in meta:  # the last session's processes and devices
             meta.update(process_count=jax.process_count(), device_count=jax.device_count())
-        if self.jax_change is not None:  # allowed, and written down where the numbers are
-            was, now = self.jax_change
-            meta.setdefault("jax_changes", []).append({"epoch": g.epoch, "from": was, "to": now})
+        if self.jax_change:  # allowed, and written down where the numbers are
+            meta.setdefault("jax_changes", []).extend({"epoch": g.epoch, **c} for c in self.jax_change)
             self.jax_change = None
         elapsed0 = meta.get("elapsed_s", 0.0)
         # CPU and steal seconds accumulate like elapsed_s, in runs that started with them

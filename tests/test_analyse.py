@@ -9,6 +9,7 @@ once."""
 import csv
 import json
 import math
+import re
 import shutil
 import signal
 import subprocess
@@ -196,8 +197,22 @@ def test_resume_after_a_partial_run_gives_the_same_table(run, analysed, tmp_path
     progress = json.loads((d / "progress.json").read_text())
     assert sorted(progress["rows"]) == ["0", "1"] and not (d / "analysis.csv").exists()
     assert json.loads((d / "analysis.json").read_text())["status"] == "partial"
+    from bnjax import rundir
+
+    # other XLA CPU flags (YNNPACK's fusions on) round the measures differently: refused
+    assert progress["settings"]["xla_cpu_flags"] == rundir.xla_cpu_flags()
+    (d / "progress.json").write_text(json.dumps({**progress, "settings": {
+        **progress["settings"], "xla_cpu_flags": "--xla_cpu_max_isa=AVX"}}))
+    with pytest.raises(ValueError, match=r'other settings \(xla_cpu_flags = "--xla_cpu_max_isa=AVX" there, '
+                                         + re.escape(f'"{rundir.xla_cpu_flags()}" now); rerun with the same '
+                                                     "settings, JAX version and XLA_FLAGS")):
+        analyse_run(run, d, **KW)
+    # an analysis from before the record (no "jax", no "xla_cpu_flags") continues
+    older = {k: v for k, v in progress["settings"].items() if k not in ("jax", "xla_cpu_flags")}
+    (d / "progress.json").write_text(json.dumps({**progress, "settings": older}))
     analyse_run(run, d, **KW)
     assert (d / "analysis.csv").read_text() == (out / "analysis.csv").read_text()
+    assert json.loads((d / "analysis.json").read_text())["settings"]["xla_cpu_flags"] == rundir.xla_cpu_flags()
     with pytest.raises(ValueError, match=r'other settings \(estimator = "miller-madow" there, "plugin" now; '
                                          r"derrida_samples = 100 there, 50 now\)"):
         analyse_run(run, d, **{**KW, "estimator": "plugin", "derrida_samples": 50})

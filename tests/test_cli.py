@@ -89,6 +89,13 @@ def test_resume_refuses_another_jax_unless_allowed_and_records_it(uninterrupted,
     run = tmp_path / "other-jax"
     shutil.copytree(full, run)
     meta = json.loads((run / "metadata.json").read_text())
+    # XLA's YNNPACK fusions on (README, "YNNPACK fusions"): other CPU rounding, refused too
+    assert meta["versions"]["xla_cpu_flags"] == "--xla_cpu_max_isa=AVX --xla_cpu_experimental_ynn_fusion_type="
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    r = bnjax("resume", str(run), "--no-progress", env={**env, "BNJAX_CPU_YNN": "1"})
+    assert r.returncode == 2
+    assert ("was started with the XLA CPU flags '--xla_cpu_max_isa=AVX --xla_cpu_experimental_ynn_fusion_type=' "
+            "(versions.xla_cpu_flags); this process has '--xla_cpu_max_isa=AVX'") in r.stderr
     meta["versions"]["jax"] = "0.0.1"
     (run / "metadata.json").write_text(json.dumps(meta))
     r = bnjax("resume", str(run), "--no-progress")

@@ -132,10 +132,11 @@ def _env():
     return env
 
 
-def _launch(cfg, out, count, port, ids=None):
+def _launch(cfg, out, count, port, ids=None, env=None):
     return [subprocess.Popen([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(out), "--no-progress",
                               "--processes", str(count), "--process-id", str(i), "--coordinator",
-                              f"127.0.0.1:{port}", "--timeout", "60"], env=_env(), stdout=subprocess.PIPE,
+                              f"127.0.0.1:{port}", "--timeout", "60"], env={**_env(), **(env or {})},
+                             stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True) for i in (range(count) if ids is None else ids)]
 
 
@@ -224,6 +225,22 @@ def test_processes_with_different_configs_stop_before_any_compute(tmp_path):
     assert codes == [2, 2], "\n\n".join(e[-3000:] for e in errs)
     for e in errs:
         assert "the processes disagree on the config fingerprint" in e
+    assert not (tmp_path / "run").exists()
+
+
+def test_processes_with_different_xla_cpu_flags_stop_before_any_compute(tmp_path):
+    """Process 1 keeps XLA's YNNPACK fusions (BNJAX_CPU_YNN=1): its replicas could round
+    differently from a one-process run's, so both processes refuse, naming the flags."""
+    (tmp_path / "s5.toml").write_text(CONFIG.format(seed=5))
+    port = free_port()
+    procs = _launch(tmp_path / "s5.toml", tmp_path / "run", 2, port, ids=[0])
+    procs += _launch(tmp_path / "s5.toml", tmp_path / "run", 2, port, ids=[1], env={"BNJAX_CPU_YNN": "1"})
+    codes, errs = _wait(procs, timeout=300)
+    assert codes == [2, 2], "\n\n".join(e[-3000:] for e in errs)
+    for e in errs:
+        assert ("the processes disagree on the XLA CPU flags (process 0: '--xla_cpu_max_isa=AVX "
+                "--xla_cpu_experimental_ynn_fusion_type='; process 1: '--xla_cpu_max_isa=AVX'); give every "
+                "process the same XLA_FLAGS, BNJAX_CPU_FMA and BNJAX_CPU_YNN") in e
     assert not (tmp_path / "run").exists()
 
 

@@ -117,6 +117,37 @@ def test_metadata_names_the_cpu(tmp_path):
     assert json.loads((out / "metadata.json").read_text())["cpu"] == meta["cpu"]
 
 
+def test_metadata_records_the_xla_cpu_flags_and_a_resume_compares_them(tmp_path, monkeypatch):
+    # the flags that decide the CPU's rounding (README, "Determinism"), and no other
+    flags = "--xla_force_host_platform_device_count=3 --xla_cpu_max_isa=AVX --xla_dump_to=/tmp/x"
+    assert rundir.xla_cpu_flags(flags) == "--xla_cpu_max_isa=AVX"
+    assert rundir.xla_cpu_flags("--xla_force_host_platform_device_count=2") == ""
+    out = tmp_path / "new"
+    out.mkdir()
+    meta = rundir.write_new(out, cfg.load(_config(tmp_path)))
+    now = os.environ["XLA_FLAGS"]
+    assert meta["versions"]["xla_cpu_flags"] == rundir.xla_cpu_flags(now) == rundir.xla_cpu_flags()
+    assert rundir.check_jax(out, meta) == []
+    ynn_on = {**meta, "versions": {**meta["versions"], "xla_cpu_flags": "--xla_cpu_max_isa=AVX"}}
+    with pytest.raises(rundir.RunDirError, match="was started with the XLA CPU flags '--xla_cpu_max_isa=AVX' "
+                                                 r"\(versions.xla_cpu_flags\); this process has"):
+        rundir.check_jax(out, ynn_on)
+    assert rundir.check_jax(out, ynn_on, allow=True) == [
+        {"field": "xla_cpu_flags", "from": "--xla_cpu_max_isa=AVX", "to": rundir.xla_cpu_flags()}]
+    # both changed: one error naming both, two records
+    both = {**ynn_on, "versions": {**ynn_on["versions"], "jax": "0.0.1"}}
+    with pytest.raises(rundir.RunDirError, match=r"started with JAX 0\.0\.1; .*; and it was started with the XLA"):
+        rundir.check_jax(out, both)
+    assert [c.get("field") for c in rundir.check_jax(out, both, allow=True)] == [None, "xla_cpu_flags"]
+    # CPU flags do not touch a run that started on a GPU; a run from before the record passes
+    assert rundir.check_jax(out, {**ynn_on, "platform": "gpu"}) == []
+    older = {**meta, "versions": {k: v for k, v in meta["versions"].items() if k != "xla_cpu_flags"}}
+    assert rundir.check_jax(out, older) == []
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX")  # what BNJAX_CPU_YNN=1 would have set
+    with pytest.raises(rundir.RunDirError, match=r"this process has '--xla_cpu_max_isa=AVX'"):
+        rundir.check_jax(out, meta)
+
+
 def test_steal_is_read_from_the_stat_line(tmp_path):
     # the 8th number of /proc/stat's cpu line, in clock ticks, over all CPUs
     stat = tmp_path / "stat"
