@@ -55,7 +55,7 @@ def _closed_loop(m, seed):
             for n, c, p in zip(nets, coups, POSES[:m])]
     oracle = ReferenceSwarm(refs, BOXES)
     out = [oracle.step() for _ in range(TICKS)]
-    want = {k: np.array([[o[k] for o in row] for row in out]) for k in ("bits", "wheels", "pos", "fitness")}
+    want = {k: np.array([[o[k] for o in row] for row in out]) for k in ("bits", "wheels", "pos", "heading", "fitness")}
     return rec, want
 
 
@@ -82,6 +82,23 @@ def _seen_robots(pos, heading):
     return t_count
 
 
+def _fitness_tolerance(pos_err, heading_err):
+    """How far a tick's fitness term may differ from the oracle's when the poses differ by
+    pos_err (m, per coordinate) and heading_err (rad), the bits and wheels being equal.
+
+    f = (1 - p_max)(...) with equal wheel factors in [0, 1], so |df| <= max |dr| over the
+    rays. A reading a / (d + b) moves by r^2 / a |dd| <= |dd| / a. A ray starts at R from
+    the centre, so its start moves by at most sqrt(2) pos_err + R heading_err and its end
+    point, L further out, by another L heading_err; a surface hit at incidence phi moves
+    the hit distance by that over cos(phi): 2 covers phi up to 60 degrees. 2e-5 is the
+    float32 sensing itself (readings at the kernel's own poses agree to ~1e-6). Under JAX
+    0.12 the 8-robot, seed-3 run ends 8.8e-7 m from the oracle and one reading at tick
+    1940 differs by 1.06e-4 (121 per m of pose error; the bound is 2.7e-4), above the
+    fixed 1e-4 this test had; under 0.10 8.9e-8 m and 1.2e-5 (bound 5e-5)."""
+    a = FOOTBOT.reading_a
+    return 2.0 * (math.sqrt(2.0) * pos_err + (R + FOOTBOT.ray_length) * heading_err) / a + 2e-5
+
+
 @pytest.mark.parametrize("m, seed, bound", [
     (2, 0, 1e-6),  # robots 0 and 1 meet head-on and push (100 contact ticks)
     (4, 1, 1e-6),  # 241 contact ticks
@@ -90,17 +107,19 @@ def _seen_robots(pos, heading):
 ])
 def test_closed_loop_matches_the_oracle(m, seed, bound):
     """2000 ticks, noise off, M robots whose networks steer them into each other: the same
-    sensor and wheel bits for every robot at every tick, positions within 1e-6 m. The jam
-    (8 robots, seed 1: robots pushing each other against the central box for most of the
-    run) keeps identical bits but drifts to 6.2e-6 m: two saturated drives pushing against
-    each other balance at any velocity between their targets (dynamics2d's module doc), a
-    neutral mode in which the float32 kernel's round-off persists as a velocity error."""
+    sensor and wheel bits for every robot at every tick, positions within 1e-6 m, fitness
+    terms within what that pose error allows (`_fitness_tolerance`). The jam (8 robots,
+    seed 1: robots pushing each other against the central box for most of the run) keeps
+    identical bits but drifts to 6.2e-6 m: two saturated drives pushing against each other
+    balance at any velocity between their targets (dynamics2d's module doc), a neutral
+    mode in which the float32 kernel's round-off persists as a velocity error."""
     rec, want = _closed_loop(m, seed)
     np.testing.assert_array_equal(rec.bits, want["bits"])
     np.testing.assert_array_equal(rec.wheels, want["wheels"])
     err = np.abs(rec.pos.astype(np.float64) - want["pos"]).max()
     assert err < bound, err
-    np.testing.assert_allclose(rec.fitness, want["fitness"], atol=1e-4)
+    turn = np.abs(np.angle(np.exp(1j * (rec.heading.astype(np.float64) - want["heading"])))).max()
+    np.testing.assert_allclose(rec.fitness, want["fitness"], atol=_fitness_tolerance(err, turn))
     assert rec.contacts.sum() >= 100  # robot-robot contacts happened
     assert _seen_robots(rec.pos[::10], rec.heading[::10]) >= 10  # and robots saw each other
 
