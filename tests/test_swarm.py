@@ -83,20 +83,21 @@ def _seen_robots(pos, heading):
 
 
 def _fitness_tolerance(pos_err, heading_err):
-    """How far a tick's fitness term may differ from the oracle's when the poses differ by
-    pos_err (m, per coordinate) and heading_err (rad), the bits and wheels being equal.
+    """How far a tick's fitness term may differ from the oracle's when, up to that tick,
+    every robot's pose has differed by at most pos_err (m, per coordinate) and heading_err
+    (rad), the bits and wheels being equal. Arrays of ticks give a tolerance per tick.
 
     f = (1 - p_max)(...) with equal wheel factors in [0, 1], so |df| <= max |dr| over the
     rays. A reading a / (d + b) moves by r^2 / a |dd| <= |dd| / a. A ray starts at R from
     the centre, so its start moves by at most sqrt(2) pos_err + R heading_err and its end
-    point, L further out, by another L heading_err; a surface hit at incidence phi moves
-    the hit distance by that over cos(phi): 2 covers phi up to 60 degrees. 2e-5 is the
-    float32 sensing itself (readings at the kernel's own poses agree to ~1e-6). Under JAX
-    0.12 the 8-robot, seed-3 run ends 8.8e-7 m from the oracle and one reading at tick
-    1940 differs by 1.06e-4 (121 per m of pose error; the bound is 2.7e-4), above the
-    fixed 1e-4 this test had; under 0.10 8.9e-8 m and 1.2e-5 (bound 5e-5)."""
+    point, L further out, by another L heading_err; the surface it hits moves by up to
+    sqrt(2) pos_err more when it is another robot. A hit at incidence phi moves the hit
+    distance by that over cos(phi): 2 covers phi up to 60 degrees. 2e-5 is the float32
+    sensing itself (readings at the kernel's own poses agree to ~1e-6). Under JAX 0.12 the
+    8-robot, seed-3 run is 8.8e-7 m from the oracle near its end and one reading at tick
+    1940 differs by 1.06e-4, above the fixed 1e-4 this test once had."""
     a = FOOTBOT.reading_a
-    return 2.0 * (math.sqrt(2.0) * pos_err + (R + FOOTBOT.ray_length) * heading_err) / a + 2e-5
+    return 2.0 * (2.0 * math.sqrt(2.0) * pos_err + (R + FOOTBOT.ray_length) * heading_err) / a + 2e-5
 
 
 @pytest.mark.parametrize("m, seed, bound", [
@@ -116,10 +117,13 @@ def test_closed_loop_matches_the_oracle(m, seed, bound):
     rec, want = _closed_loop(m, seed)
     np.testing.assert_array_equal(rec.bits, want["bits"])
     np.testing.assert_array_equal(rec.wheels, want["wheels"])
-    err = np.abs(rec.pos.astype(np.float64) - want["pos"]).max()
-    assert err < bound, err
-    turn = np.abs(np.angle(np.exp(1j * (rec.heading.astype(np.float64) - want["heading"])))).max()
-    np.testing.assert_allclose(rec.fitness, want["fitness"], atol=_fitness_tolerance(err, turn))
+    err = np.abs(rec.pos.astype(np.float64) - want["pos"]).max(axis=(1, 2))  # [T], every robot
+    assert err.max() < bound, err.max()
+    turn = np.abs(np.angle(np.exp(1j * (rec.heading.astype(np.float64) - want["heading"])))).max(axis=1)
+    # a tick's readings were taken at earlier poses: the tolerance is that of the worst pose so far
+    tol = _fitness_tolerance(np.maximum.accumulate(err), np.maximum.accumulate(turn))
+    off = np.abs(rec.fitness.astype(np.float64) - want["fitness"])
+    assert (off <= tol[:, None]).all(), (np.argmax((off - tol[:, None]).max(axis=1)), (off - tol[:, None]).max())
     assert rec.contacts.sum() >= 100  # robot-robot contacts happened
     assert _seen_robots(rec.pos[::10], rec.heading[::10]) >= 10  # and robots saw each other
 
