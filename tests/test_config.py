@@ -3,6 +3,7 @@ the committed configs describe the presets of MODEL.md; sweeps expand into cells
 
 import copy
 import math
+import re
 import tomllib
 from pathlib import Path
 
@@ -40,6 +41,17 @@ def test_config_module_imports_no_compute_module():
     assert bnjax_mods == {"bnjax.constants"} and not {n for n in names if n.startswith("jax")}
     const = ast.parse((ROOT / "bnjax" / "constants.py").read_text())
     assert all(not (isinstance(n, (ast.Import, ast.ImportFrom))) or "jax" not in ast.dump(n) for n in ast.walk(const))
+
+
+FIELD_ROWS = re.compile(r"^\| `([a-z_]+\.[a-z_]+)` \|", re.M)
+
+
+def test_config_doc_is_the_generated_field_table():
+    """docs/config.md carries `describe_fields()` verbatim: a field added, renamed or given
+    other bounds must be regenerated into the docs (its header says how)."""
+    doc = (ROOT / "docs" / "config.md").read_text()
+    assert cfg.describe_fields() in doc
+    assert set(FIELD_ROWS.findall(doc)) == set(cfg.FIELDS)  # and no stale row of a removed field
 
 
 @pytest.mark.parametrize("name", ["paper", "authors", "quick", *[f"controlled/{p.stem}" for p in
