@@ -55,11 +55,11 @@ timeout 30 python3 scripts/rng_streams.py --robots 10000 --ticks 200 --repeats 5
 # bnjax in cache-sized blocks as the CLI runs it (`run.block_robots` 0: automatic) and the
 # opt-in noise stream (off the CPU the automatic block is the whole batch)
 timeout 140 python3 scripts/benchmark.py --impls bnjax bnjax-threefry16 --robots 1000 10000 100000 --sizes 100 1000 --repeats 3 --out "$OUT" 2>&1 | tail -20
+# several robots per arena (issue 11): cost per robot-step against M, on a wide batch
+timeout 60 python3 scripts/solver_cost.py --robots 3840 --ticks 20 --counts 1 4 16 2>&1 | tee "$OUT/swarm_cost.md" | tail -6
 # the full authors grid through the CLI, cut off after 60 s if it has not finished: the
 # run's metadata.json (robot-steps done, elapsed) then gives the throughput and a
 # projection of the whole grid's time (the goal: under a minute on one H100)
-# several robots per arena (issue 11): cost per robot-step against M, on a wide batch
-timeout 60 python3 scripts/solver_cost.py --robots 3840 --ticks 20 --counts 1 4 16 2>&1 | tee "$OUT/swarm_cost.md" | tail -6
 timeout 60 python3 -m bnjax.cli run configs/authors.toml --out /tmp/bnjax_authors --no-progress 2>&1 | tail -3
 python3 - <<'PY' 2>&1 | tee "$OUT/authors_grid.txt"
 import json
