@@ -31,7 +31,8 @@ commands:
                          trajectories in the run's own arena, a GIF) and statistics (medians, quartiles,
                          fraction > 0.7, pairwise rank-sum tests) of a finished or partial run
 
-exit codes: 0 done, 2 bad input (the message names it), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM)
+exit codes: 0 done, 1 a difference found (import-log: the logs diverge; analyse: a replay misses its stored
+fitness), 2 bad input (the message names it), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM)
 """
 
 
@@ -98,8 +99,9 @@ def main(argv=None) -> int:
                        help="start again from epoch 0 when the checkpoints are gone")
     p_res.add_argument("--no-progress", action="store_true")
     p_res.add_argument("--allow-jax-change", action="store_true",
-                       help="resume although the run was started under another JAX version (recorded in "
-                            "metadata.json; the numbers may then differ from an uninterrupted run)")
+                       help="resume although the run was started under another JAX version or, on the CPU, other "
+                            "XLA CPU flags (recorded in metadata.json; the numbers may then differ from an "
+                            "uninterrupted run)")
     for p in (p_run, p_res):
         g = p.add_argument_group("several processes (jax.distributed; see README, 'Several processes')")
         g.add_argument("--processes", type=int, default=None,

@@ -12,14 +12,15 @@ fields take the preset's value, see `PRESETS`):
                 cylinders, start_pose ("fixed" | "random"), start = [x, y, heading_deg],
                 starts = [[x, y, heading_deg], ...] (several robots)
   [network]     n, k, bias, self_loops, output_bias
-  [sensing]     encoding ("direct" | "dual"), noise, threshold, saturation
+  [sensing]     encoding ("direct" | "dual"), noise, threshold, saturation,
+                noise_stream ("threefry" | "threefry16")
   [robot]       wheel_speed, physics ("rule" | "dynamics2d"), count, network ("own" | "shared")
   [protocol]    trials, ticks, acceptance ("greater" | "greater_equal" | "anneal"),
                 retest, initial_best, temperature, schedule, schedule_steps, schedule_rate
   [mechanism]   name ("inputs" | "outputs" | "inputs_outputs" | "structure" |
                 "functions"), initial_coupling, perturbation, q_min, q_max,
                 exclude_outputs, p_outputs
-  [run]         chunk_epochs
+  [run]         chunk_epochs, block_robots
 
 **Sweeps.** A list where a single value is expected makes the field a grid axis
 (`noise = [0.0, 0.01, 0.05]`). The cells of an experiment are the product of its axes
