@@ -1,4 +1,5 @@
-"""The README's and examples/' code runs as a user would run it (at a tiny size)."""
+"""The README's and examples/' code runs as a user would run it (at a tiny size), and the
+README's API and layout tables match the package."""
 
 import re
 import runpy
@@ -42,3 +43,25 @@ def test_evosax_example_runs_with_the_same_budget():
     np.testing.assert_array_equal(out["online"], again["online"])
     coupling = mod["main"](["--genome", "coupling", *args])
     assert coupling["trials_used"] == 8
+
+
+def _table_after(heading: str) -> str:
+    text = (ROOT / "README.md").read_text()
+    rest = text[text.index(heading):]
+    return rest[:rest.index("\n\n", rest.index("|"))]
+
+
+def test_public_api_table_lists_every_exported_name():
+    """README's "Public API" table is `bnjax.__all__`, no name missing and none stale."""
+    import bnjax
+
+    listed = set(re.findall(r"`([A-Za-z_][A-Za-z0-9_]*)`", _table_after("Public API (`bnjax/__init__.py`)")))
+    listed.discard("bnjax")
+    assert listed == set(bnjax.__all__), (set(bnjax.__all__) - listed, listed - set(bnjax.__all__))
+
+
+def test_layout_table_names_every_module():
+    """README's "Layout" table has a row for every module of the package, and only those."""
+    rows = set(re.findall(r"^\| `([a-z_0-9]+)` \|", _table_after("## Layout"), re.M))
+    modules = {p.stem for p in (ROOT / "bnjax").glob("*.py") if p.stem != "__init__"}
+    assert rows == modules, (modules - rows, rows - modules)
