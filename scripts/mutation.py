@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import shutil
 import subprocess
 import sys
 import tarfile
@@ -44,7 +45,8 @@ MUTANTS = [
     ("bias code in thousandths", "bnjax/config.py", "return int(round(float(bias) * 1_000_000))",
      "return int(round(float(bias) * 1_000))", ["tests/test_grid.py"], None),
     ("truth-table weights of x1 and x2 swapped", "bnjax/network.py",
-     "    idx = v[0]\n    for j in range(1, v.shape[0]):", "    idx = 2 * v[0] + v[1]\n    for j in range(2, v.shape[0]):",
+     "    idx = v[0]\n    for j in range(1, v.shape[0]):\n        idx = idx + (1 << j) * v[j]",
+     "    idx = 2 * v[0] + v[1]\n    for j in range(2, v.shape[0]):\n        idx = idx + (1 << j) * v[j]",
      ["tests/test_network.py", "tests/test_robot.py::test_kernel_matches_numpy_oracle"], None),
     ("noise half-width halved", "bnjax/sensing.py", "return jnp.clip(r + level * u, 0.0, 1.0)",
      "return jnp.clip(r + 0.5 * level * u, 0.0, 1.0)", ["tests/test_model_constants.py"], None),
@@ -93,12 +95,25 @@ MUTANTS = [
      "            if False:", ["tests/test_rundir.py::test_checkpoint_of_another_config_is_refused"], None),
     ("checkpoint restores the oldest step", "bnjax/checkpoint.py", "for step in reversed(self.steps()):",
      "for step in self.steps():", ["tests/test_cli.py::test_sigkill_then_resume_is_bit_identical"], None),
-    ("circle rays see the far root", "bnjax/sensing.py", "t0 = -b - sq", "t0 = -b + sq",
+    ("circle rays see the far root", "bnjax/sensing.py", "axis=-1) - radius**2\n    disc = b * b - c\n"
+     "    sq = jnp.sqrt(jnp.where(disc >= 0, disc, 0.0))\n    t0 = -b - sq",
+     "axis=-1) - radius**2\n    disc = b * b - c\n    sq = jnp.sqrt(jnp.where(disc >= 0, disc, 0.0))\n    t0 = -b + sq",
      ["tests/test_sensing.py", "tests/test_robot.py"], None),
     ("circle contacts measured from the centre", "bnjax/physics.py", "out.append((dc - r, dx * inv, dy * inv))",
      "out.append((dc, dx * inv, dy * inv))", ["tests/test_physics.py", "tests/test_robot.py"], None),
     ("replica count cell order", "bnjax/grid.py", 'rows["replica"].append(r)', 'rows["replica"].append(r + 1)',
      ["tests/test_grid.py"], None),
+    # appended, so the numbers above stay those of earlier notes
+    ("truth-table weights swapped in the grouped update", "bnjax/network.py",
+     "    idx = v[0]\n    for j in range(1, v.shape[0]):\n        idx = idx | (v[j] << j)",
+     "    idx = (v[0] << 1) | v[1]\n    for j in range(2, v.shape[0]):\n        idx = idx | (v[j] << j)",
+     ["tests/test_network.py", "tests/test_robot.py::test_kernel_matches_numpy_oracle"], None),
+    ("robot-robot rays see the far root", "bnjax/sensing.py",
+     "c = (ocx * ocx + ocy * ocy) - radius**2\n    disc = b * b - c\n"
+     "    sq = jnp.sqrt(jnp.where(disc >= 0, disc, 0.0))\n    t0 = -b - sq",
+     "c = (ocx * ocx + ocy * ocy) - radius**2\n    disc = b * b - c\n"
+     "    sq = jnp.sqrt(jnp.where(disc >= 0, disc, 0.0))\n    t0 = -b + sq",
+     ["tests/test_swarm.py::test_a_robot_sees_another_robots_base_at_the_analytic_distance"], None),
 ]
 
 
@@ -119,9 +134,16 @@ def main(argv=None) -> int:
             print(f"{i:2d} {m[0]}  ({m[1]})")
         return 0
     work = scratch_copy()
+    try:
+        return _run(work, a.only)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _run(work: Path, only) -> int:
     rows, bad = [], 0
     for i, (name, path, old, new, tests, equivalent) in enumerate(MUTANTS):
-        if a.only and i not in a.only:
+        if only and i not in only:
             continue
         f = work / path
         src = f.read_text()
