@@ -892,7 +892,16 @@ def write_export(out_dir, *, network, arena, coupling, trials: int, ticks: int =
     Returns {"experiment": path, "controller": path, "readme": path, "log": path or None}.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    texts = _export_texts(network=network, arena=arena, coupling=coupling, trials=trials, ticks=ticks,
+                          nodes0=nodes0, pose=pose, dual=dual, noise=noise, mode=mode, log=log,
+                          log_poses=log_poses, source=source, **controller_kw)
+    return _write_texts(out, texts, log)
+
+
+def _export_texts(*, network, arena, coupling, trials, ticks, nodes0, pose, dual, noise, mode, log, log_poses,
+                  source, **controller_kw) -> dict[str, str]:
+    """The three files of `write_export` as text, {file name: text}; every ValueError of
+    a bad input is raised here, before anything is written."""
     n = int(np.asarray(network.inputs).shape[0])
     poses = log and log_poses
     xml = argos_experiment(arena, trials=trials, ticks=ticks, pose=pose, noise=noise, positioning=poses)
@@ -901,12 +910,15 @@ def write_export(out_dir, *, network, arena, coupling, trials: int, ticks: int =
     text = readme_text(n=n, dual=dual, mode=mode, trials=trials, ticks=ticks, noise=noise,
                        log_path=LOG_FILE if log else None, log_poses=poses, source=source,
                        wheel_speed=controller_kw.get("wheel_speed", FOOTBOT.wheel_speed))
-    paths = {"experiment": out / EXPERIMENT_FILE, "controller": out / CONTROLLER_FILE, "readme": out / README_FILE}
-    paths["experiment"].write_text(xml)
-    paths["controller"].write_text(lua)
-    paths["readme"].write_text(text)
-    paths["log"] = out / LOG_FILE if log else None
-    return paths
+    return {EXPERIMENT_FILE: xml, CONTROLLER_FILE: lua, README_FILE: text}
+
+
+def _write_texts(out: Path, texts: dict[str, str], log: bool) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    for name, text in texts.items():
+        (out / name).write_text(text)
+    return {"experiment": out / EXPERIMENT_FILE, "controller": out / CONTROLLER_FILE, "readme": out / README_FILE,
+            "log": out / LOG_FILE if log else None}
 
 
 # ----------------------------------------------------------------------------- log
@@ -1146,8 +1158,9 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     starting at rest at that trial's start pose with that trial's node values, in the
     run's arena, for the run's experiment length. `noise`: the reading noise to give
     ARGoS (default: the run's; 0 makes `import-log` comparisons exact).
-    Raises ValueError for an unfinished run, a replica that does not exist, or an arena or
-    mechanism the exporter cannot express (naming it)."""
+    Raises ValueError for an unfinished run, a replica that does not exist, or an arena,
+    mechanism or start pose the exporter cannot express (naming it), before any row is
+    written."""
     import json
 
     from bnjax import grid, rundir
@@ -1160,7 +1173,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     from bnjax.analyse import check_one_robot
 
     check_one_robot(exp, "export")
-    written = []
+    planned = []  # every row's files are made (and checked) before any is written
     for row in rows:
         params, start, ticks, epoch = rundir.replay_start(run_dir, exp, hist, row, trial)
         group = exp.programs()[int(hist["program"][row])]
@@ -1171,25 +1184,26 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
         pose = (float(start.pos[0]) + float(start.pos_lo[0]), float(start.pos[1]) + float(start.pos_lo[1]),
                 float(start.heading) + float(start.heading_lo))
         level = float(params.noise) if noise is None else float(noise)
-        d = Path(out) / f"row{row}"
-        write_export(d, network=params.network, arena=params.arena, coupling=np.asarray(params.coupling),
-                     trials=int(cell["protocol.trials"]), ticks=ticks, nodes0=np.asarray(start.nodes),
-                     pose=pose, dual=bool(params.dual), noise=level, mode=mode, log=log,
-                     source=f"{run_dir} row {row}, trial {epoch + 1} ({trial})",
-                     saturation=float(params.saturation), threshold=float(params.threshold),
-                     wheel_speed=float(params.wheel_speed),
-                     best_fitness=float(hist["best_fitness"][row, int(hist["epochs_done"]) - 1]),
-                     **adapt)
+        texts = _export_texts(network=params.network, arena=params.arena, coupling=np.asarray(params.coupling),
+                              trials=int(cell["protocol.trials"]), ticks=ticks, nodes0=np.asarray(start.nodes),
+                              pose=pose, dual=bool(params.dual), noise=level, mode=mode, log=log, log_poses=True,
+                              source=f"{run_dir} row {row}, trial {epoch + 1} ({trial})",
+                              saturation=float(params.saturation), threshold=float(params.threshold),
+                              wheel_speed=float(params.wheel_speed),
+                              best_fitness=float(hist["best_fitness"][row, int(hist["epochs_done"]) - 1]),
+                              **adapt)
         info = {"run": str(run_dir), "row": row, "n": int(hist["n"][row]), "bias": float(hist["bias"][row]),
                 "encoding": str(hist["encoding"][row]), "replica": int(hist["replica"][row]), "trial": trial,
                 "physics": program.protocol.physics,
                 "trial_index": epoch, "mode": mode, "pose": pose, "noise": level, "ticks": ticks,
                 "fitness_in_bnjax": float(hist["fitness"][row, epoch]),
                 "nodes": np.asarray(start.nodes).tolist(), "coupling": np.asarray(params.coupling).tolist()}
+        planned.append((Path(out) / f"row{row}", texts, info, params))
+    for d, texts, info, params in planned:
+        _write_texts(d, texts, log)
         (d / EXPORT_INFO).write_text(json.dumps(info, indent=1))
         save_robot(d / ROBOT_FILE, params)
-        written.append(d)
-    return written
+    return [d for d, *_ in planned]
 
 
 def save_robot(path, params) -> None:

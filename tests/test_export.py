@@ -592,6 +592,16 @@ def test_write_export_and_readme(tmp_path):
     assert f'log_path = "{export.LOG_FILE}"' in src and "log_poses = true" in src and 'mode = "adapt"' in src
 
 
+def test_a_refused_export_writes_nothing(tmp_path):
+    """A start pose inside the central box is refused, naming the box, and leaves no
+    directory behind (the files are made before anything is written)."""
+    net = bn.random_network(jax.random.key(3), 100, 0.21)
+    with pytest.raises(ValueError, match="overlaps box 4"):
+        export.write_export(tmp_path / "row0", network=net, arena=ARENA, coupling=np.arange(24), trials=2,
+                            pose=(0.3, 0.0, 0.0), **PAPER)
+    assert not (tmp_path / "row0").exists()
+
+
 def test_compare_reports_the_first_divergence(fixed_100, tmp_path):
     cases, rec, _ = fixed_100
     r = jax.tree.map(lambda a: np.array(a[1]), rec)

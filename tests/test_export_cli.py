@@ -131,3 +131,22 @@ def test_export_adapt_mode_from_the_cli(run, tmp_path):
     for text in ('perturbation = "distinct_uncoupled"', "q_min = 1,", "q_max = 6,", "trial_ticks = 300,",
                  'acceptance = "greater"', "retest = false"):
         assert text in lua, text
+
+
+def test_a_refused_row_writes_no_row(run, tmp_path, monkeypatch):
+    """export_run makes every row's files before it writes any: when the second of two
+    rows is refused, the first is not left behind either."""
+    from bnjax import export
+
+    real, calls = export.argos_experiment, []
+
+    def refuse_the_second(*args, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise ValueError("row refused by the test")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(export, "argos_experiment", refuse_the_second)
+    with pytest.raises(ValueError, match="row refused by the test"):
+        export.export_run(run, [0, 1], tmp_path / "x")
+    assert len(calls) == 2 and not (tmp_path / "x").exists()
