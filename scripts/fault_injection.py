@@ -7,9 +7,9 @@ Each run of a small config (2 biases x 2 encodings x 2 replicas, n = 30, 16 tria
 60 ticks, a checkpoint after every epoch) is killed with SIGKILL at a random moment:
 a third of them while a checkpoint is being written (when orbax's temporary directory
 appears), the others after a random delay (during compile, mid-run, or during the final
-writes). Then `bnjax resume` is called (again, if it too is killed by a second fault in
---double mode) until the run finishes, and every array of history.npz and final.npz is
-compared with an uninterrupted run. With --corrupt, the newest checkpoint's files are
+writes). Then `bnjax resume` is called until the run finishes (a run killed before it
+wrote its metadata is started again; at most 4 tries), and every array of history.npz
+and final.npz is compared with an uninterrupted run. With --corrupt, the newest checkpoint's files are
 overwritten with garbage before resuming: resume must fall back to the one before.
 Prints one line per run and "k of N identical".
 """
