@@ -186,17 +186,29 @@ def experiment_length(trials: int, ticks: int, ticks_per_second: int = TICKS_PER
     return s
 
 
+#: How far (m) a start pose may overlap an obstacle: a robot in contact sits up to a
+#: fraction of a millimetre inside it (as `robot.check_pose` allows), and a trial often
+#: starts where the previous one left the robot, against a wall.
+CONTACT_SLACK = 1e-3
+
+
 def _check_start_pose(pose, boxes, cylinders, radius):
+    """Refuse a start pose more than CONTACT_SLACK inside an obstacle. ARGoS itself places
+    an entity at its XML position without a collision check (only `<distribute>` checks);
+    a body deeper inside was put there, not pushed against it: no bnjax trajectory starts
+    that way, and ARGoS's solver would first push it out."""
     x, y = float(pose[0]), float(pose[1])
     for b in boxes:
-        d = math.hypot(x - min(max(x, b["lo"][0]), b["hi"][0]), y - min(max(y, b["lo"][1]), b["hi"][1]))
-        if d < radius:
+        inside = b["lo"][0] <= x <= b["hi"][0] and b["lo"][1] <= y <= b["hi"][1]
+        d = -1.0 if inside else math.hypot(x - min(max(x, b["lo"][0]), b["hi"][0]),
+                                           y - min(max(y, b["lo"][1]), b["hi"][1]))
+        if d < radius - CONTACT_SLACK:
             raise ValueError(f"start pose ({x}, {y}): the foot-bot's body (radius {radius} m) overlaps box "
-                             f"{b['index']} (lo={b['lo'].tolist()}, hi={b['hi'].tolist()}); ARGoS refuses to place it")
+                             f"{b['index']} (lo={b['lo'].tolist()}, hi={b['hi'].tolist()}) by more than 1 mm")
     for c in cylinders:
-        if math.hypot(x - c["c"][0], y - c["c"][1]) < radius + c["r"]:
+        if math.hypot(x - c["c"][0], y - c["c"][1]) < radius + c["r"] - CONTACT_SLACK:
             raise ValueError(f"start pose ({x}, {y}): the foot-bot's body (radius {radius} m) overlaps circle "
-                             f"{c['index']} (centre {c['c'].tolist()}, radius {c['r']}); ARGoS refuses to place it")
+                             f"{c['index']} (centre {c['c'].tolist()}, radius {c['r']}) by more than 1 mm")
 
 
 def _arena_box(boxes, cylinders, pose, radius, size, center, height):
@@ -249,7 +261,8 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
         arena; pass arena_size=(3, 3, 1) for the released file's numbers).
     Raises:
       ValueError naming the element that ARGoS cannot express, or a start pose that
-      overlaps an obstacle.
+      overlaps an obstacle by more than CONTACT_SLACK (1 mm; a robot in contact overlaps
+      by a fraction of that).
     """
     boxes, cylinders = arena_elements(arena)
     if len(pose) != 3 or not all(math.isfinite(float(v)) for v in pose):

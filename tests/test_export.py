@@ -17,7 +17,8 @@ import pytest
 
 from bnjax import export, robot
 from bnjax import network as bn
-from bnjax.arena import Arena, make_arena, paper_arena
+from bnjax.arena import Arena, make_arena, paper_arena, with_circles
+from bnjax.constants import FOOTBOT
 
 lupa = pytest.importorskip("lupa")
 try:  # ARGoS 3 embeds Lua 5.3
@@ -590,6 +591,20 @@ def test_write_export_and_readme(tmp_path):
     assert root.find("controllers/lua_controller/sensors/positioning") is not None  # poses are logged
     src = paths["controller"].read_text()
     assert f'log_path = "{export.LOG_FILE}"' in src and "log_poses = true" in src and 'mode = "adapt"' in src
+
+
+@pytest.mark.parametrize("overlap, refused", [(0.0, False), (0.0005, False), (0.0015, True)])
+def test_a_start_pose_in_contact_is_exported_one_inside_is_not(overlap, refused):
+    """A robot pushed against the central box sits a fraction of a millimetre inside it
+    (a trial often starts so): exported. More than 1 mm inside: refused, naming the box."""
+    x = 0.5 + FOOTBOT.radius - overlap  # the central box spans [-0.5, 0.5] in x
+    for pose, shape in (((x, 0.0, 0.0), "box 4"), ((0.9 - 0.15 - FOOTBOT.radius + overlap, 0.9, 0.0), "circle 0")):
+        arena = ARENA if shape == "box 4" else with_circles(ARENA, [(0.9, 0.9)], 0.15)
+        if refused:
+            with pytest.raises(ValueError, match=f"overlaps {shape} .* by more than 1 mm"):
+                export.argos_experiment(arena, trials=1, ticks=10, pose=pose)
+        else:
+            assert "<foot-bot" in export.argos_experiment(arena, trials=1, ticks=10, pose=pose)
 
 
 def test_a_refused_export_writes_nothing(tmp_path):
