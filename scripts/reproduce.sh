@@ -2,6 +2,8 @@
 # Regenerate everything in results/ from the committed configs (see results/REPRODUCTION.md).
 #   bash scripts/reproduce.sh            # the replica counts used for results/ on a 2-core CPU
 #   REPLICAS_PAPER=200 bash scripts/reproduce.sh   # a smaller paper grid (its first replicas, same numbers)
+# It calls `bnjax` and `python` from PATH: activate the environment bnjax is installed in
+# first (`. .venv/bin/activate` after the README's install).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RA=${REPLICAS_AUTHORS:-100}
