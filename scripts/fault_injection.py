@@ -84,6 +84,11 @@ def kill_at_random(cfg: Path, run: Path, rng: random.Random, during_checkpoint: 
     return when
 
 
+def finished(run: Path) -> bool:
+    meta = run / "metadata.json"
+    return meta.exists() and '"finished"' in meta.read_text()
+
+
 def corrupt_newest(run: Path) -> str:
     steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit()) \
         if (run / "checkpoints").exists() else []
@@ -116,13 +121,13 @@ def main(argv=None) -> int:
         what = kill_at_random(cfg, run, rng, during_checkpoint=i % 3 == 0)
         note = corrupt_newest(run) if a.corrupt else ""
         tries = 0
-        while not (run / "metadata.json").exists() or '"finished"' not in (run / "metadata.json").read_text():
+        while not finished(run):
             tries += 1
             if (run / "metadata.json").exists():
                 r = cli("resume", str(run))
             else:  # killed before the run wrote anything but its lock: start it again
                 r = cli("run", str(cfg), "--out", str(run))
-            if r.returncode or tries > 3:
+            if r.returncode or (tries == 4 and not finished(run)):
                 print(f"run {i}: killed {what}; {note}; resume failed: {r.stderr.strip()[-300:]}")
                 break
         else:
