@@ -8,7 +8,8 @@ ARGoS the noise stream is ARGoS's and only the statistics can agree).
 
   python scripts/check_export.py results/export/best/row372 [more export dirs] [--ticks 2400]
 
-Needs the development extras (lupa). Prints one line per export.
+Needs the development extras (lupa). Prints one line per export; exits 1 when any export
+is not an export directory or its log does not match.
 """
 
 from __future__ import annotations
@@ -24,11 +25,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
-def check(d: Path, ticks: int) -> str:
+def check(d: Path, ticks: int) -> tuple[str, bool]:
+    """(one line on the export `d`, whether the controller's log matched bnjax tick for tick)."""
     from test_export import LuaRobot
 
     from bnjax import export
 
+    if not (d / export.EXPORT_INFO).is_file():
+        return f"{d}: not an export directory (no {export.EXPORT_INFO}; `bnjax export` writes one per row)", False
     info = json.loads((d / export.EXPORT_INFO).read_text())
     rec, _ = export.comparison_rollout(d, ticks)
     rec = type(rec)(*[np.asarray(x) for x in rec])
@@ -41,7 +45,7 @@ def check(d: Path, ticks: int) -> str:
         lua.g.destroy()
         cmp = export.import_log(d, log)
     return (f"{d}: n = {info['n']}, bias {info['bias']}, replica {info['replica']}, mode {info['mode']}, "
-            f"noise {info['noise']}: {ticks} ticks, {cmp.summary().splitlines()[0]}")
+            f"noise {info['noise']}: {ticks} ticks, {cmp.summary().splitlines()[0]}"), cmp.ok
 
 
 def main(argv=None) -> int:
@@ -49,9 +53,14 @@ def main(argv=None) -> int:
     ap.add_argument("dirs", nargs="+", type=Path)
     ap.add_argument("--ticks", type=int, default=2400)
     a = ap.parse_args(argv)
+    bad = 0
     for d in a.dirs:
-        print(check(d, a.ticks), flush=True)
-    return 0
+        line, ok = check(d, a.ticks)
+        print(line, flush=True)
+        bad += not ok
+    if bad:
+        print(f"{bad} of {len(a.dirs)} failed the check")
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":
