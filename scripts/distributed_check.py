@@ -17,7 +17,8 @@ array of history.npz and final.npz):
 5. that resume's directory resumed again by one process from a copy of its middle
    checkpoint (a 3-process checkpoint read by one process).
 
-Prints a Markdown report (wall times, how process 0 ended in 4, identical or not).
+Prints a Markdown report (wall times, how process 0 ended in 4, identical or not); exits 1
+when any comparison differs.
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def same(a: dict, b: dict) -> tuple[bool, str]:
     return True, f"{len(a)} arrays/files identical"
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(ROOT / "configs" / "quick.toml"))
     ap.add_argument("--replicas", type=int, default=10)
@@ -201,7 +202,8 @@ def main() -> None:
     if args.out:
         Path(args.out).write_text(report)
     shutil.rmtree(tmp, ignore_errors=True)
+    return 1 if "DIFFERENT" in report else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
