@@ -51,3 +51,9 @@ FOOTBOT = FootBot()
 
 #: Number of inputs per Boolean-network node used throughout the paper.
 K_INPUTS = 3
+
+#: How far (m) a given pose may overlap an obstacle: a robot pushed against a wall sits a
+#: fraction of a millimetre inside it (the velocity rule stops it after a substep's
+#: motion), and a trial starts where the last one left the robot; more means it was put
+#: inside. `robot.check_pose` and the ARGoS exporter both use it.
+CONTACT_SLACK = 1e-3

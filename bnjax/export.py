@@ -86,7 +86,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bnjax.constants import FOOTBOT
+from bnjax.constants import CONTACT_SLACK, FOOTBOT
 
 #: File names inside an export directory.
 EXPERIMENT_FILE = "experiment.argos"
@@ -186,17 +186,11 @@ def experiment_length(trials: int, ticks: int, ticks_per_second: int = TICKS_PER
     return s
 
 
-#: How far (m) a start pose may overlap an obstacle: a robot in contact sits up to a
-#: fraction of a millimetre inside it (as `robot.check_pose` allows), and a trial often
-#: starts where the previous one left the robot, against a wall.
-CONTACT_SLACK = 1e-3
-
-
 def _check_start_pose(pose, boxes, cylinders, radius):
-    """Refuse a start pose more than CONTACT_SLACK inside an obstacle. ARGoS itself places
-    an entity at its XML position without a collision check (only `<distribute>` checks);
-    a body deeper inside was put there, not pushed against it: no bnjax trajectory starts
-    that way, and ARGoS's solver would first push it out."""
+    """Refuse a start pose more than CONTACT_SLACK (1 mm, as `robot.check_pose`) inside an
+    obstacle. ARGoS itself places an entity at its XML position without a collision check
+    (only `<distribute>` checks); a body deeper inside was put there, not pushed against
+    it: no bnjax trajectory starts that way."""
     x, y = float(pose[0]), float(pose[1])
     for b in boxes:
         inside = b["lo"][0] <= x <= b["hi"][0] and b["lo"][1] <= y <= b["hi"][1]

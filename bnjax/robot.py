@@ -39,7 +39,7 @@ from bnjax import dynamics2d
 from bnjax import network as bn
 from bnjax import physics, sensing, threefry
 from bnjax.arena import Arena
-from bnjax.constants import FOOTBOT, FootBot
+from bnjax.constants import CONTACT_SLACK, FOOTBOT, FootBot
 from bnjax.network import BooleanNetwork
 
 #: Start pose of the released .argos file: (-1.25, 0) facing -90 degrees.
@@ -425,13 +425,13 @@ def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT) -> None:
         d = np.hypot(*(p - np.clip(p, lo_b, hi_b)).T)
         inside = np.all((p >= lo_b) & (p <= hi_b), axis=1)
         d = np.where(inside, -1.0, d)
-        if np.any(d < bot.radius - 1e-3):
+        if np.any(d < bot.radius - CONTACT_SLACK):
             i = int(np.argmin(d))
             raise ValueError(f"pose ({p[0]:.4f}, {p[1]:.4f}): the body overlaps box {i} [{lo_b[i].tolist()}, "
                              f"{hi_b[i].tolist()}] by more than 1 mm")
     if len(cr):
         d = np.hypot(*(p - cc).T) - cr
-        if np.any(d < bot.radius - 1e-3):
+        if np.any(d < bot.radius - CONTACT_SLACK):
             i = int(np.argmin(d))
             raise ValueError(f"pose ({p[0]:.4f}, {p[1]:.4f}): the body overlaps circle {i} at {cc[i].tolist()}")
 
