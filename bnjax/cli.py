@@ -32,7 +32,8 @@ commands:
                          fraction > 0.7, pairwise rank-sum tests) of a finished or partial run
 
 exit codes: 0 done, 1 a difference found (import-log: the logs diverge; analyse: a replay misses its stored
-fitness), 2 bad input (the message names it), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM)
+fitness) or an unexpected error (with Python's traceback), 2 bad input (the message names it),
+130 interrupted (Ctrl-C), 143 terminated (SIGTERM)
 """
 
 
