@@ -202,7 +202,8 @@ def main() -> int:
     if args.out:
         Path(args.out).write_text(report)
     shutil.rmtree(tmp, ignore_errors=True)
-    return 1 if "DIFFERENT" in report else 0
+    rows = lines[lines.index("|---|---|---|---|") + 1:]  # the table's rows, not the header naming the config
+    return 1 if any("| DIFFERENT" in row for row in rows) else 0
 
 
 if __name__ == "__main__":
