@@ -1,4 +1,5 @@
-"""The study scripts read run directories as documented (no JAX: synthetic results.csv)."""
+"""The study scripts read run directories as documented (no JAX: synthetic results.csv), and
+the mutation score's mutants still apply to the code."""
 
 import csv
 import importlib.util
@@ -84,3 +85,18 @@ def test_swarm_study_refuses_a_one_robot_run(tmp_path):
     (tmp_path / "results.csv").write_text("n,bias,encoding,replica,best_fitness\n100,0.1,direct,0,0.5\n")
     with pytest.raises(SystemExit, match="robot.count"):
         _script("swarm_study").Study(tmp_path)
+
+
+def test_every_mutant_of_the_mutation_score_applies_once():
+    """scripts/mutation.py replaces one exact text per mutant and refuses a text found
+    twice or not at all: an edit to the guarded code must update its mutant, and the
+    tests a mutant names must exist."""
+    mutation = _script("mutation")
+    for i, (name, path, old, new, tests, _) in enumerate(mutation.MUTANTS):
+        src = (ROOT / path).read_text()
+        assert src.count(old) == 1, f"mutant {i} ({name}): {src.count(old)} matches in {path}"
+        assert old != new, f"mutant {i} ({name}) changes nothing"
+        for t in tests:
+            file, _, func = t.partition("::")
+            assert (ROOT / file).is_file(), f"mutant {i}: {file}"
+            assert not func or f"def {func.split('[')[0]}(" in (ROOT / file).read_text(), f"mutant {i}: {t}"
