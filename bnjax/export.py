@@ -191,18 +191,21 @@ def _check_start_pose(pose, boxes, cylinders, radius):
     obstacle. ARGoS itself places an entity at its XML position without a collision check
     (only `<distribute>` checks); a body deeper inside was put there, not pushed against
     it: no bnjax trajectory starts that way."""
+    from bnjax.config import free_clearance
+
     x, y = float(pose[0]), float(pose[1])
-    for b in boxes:
-        inside = b["lo"][0] <= x <= b["hi"][0] and b["lo"][1] <= y <= b["hi"][1]
-        d = -1.0 if inside else math.hypot(x - min(max(x, b["lo"][0]), b["hi"][0]),
-                                           y - min(max(y, b["lo"][1]), b["hi"][1]))
-        if d < radius - CONTACT_SLACK:
-            raise ValueError(f"start pose ({x}, {y}): the foot-bot's body (radius {radius} m) overlaps box "
-                             f"{b['index']} (lo={b['lo'].tolist()}, hi={b['hi'].tolist()}) by more than 1 mm")
-    for c in cylinders:
-        if math.hypot(x - c["c"][0], y - c["c"][1]) < radius + c["r"] - CONTACT_SLACK:
-            raise ValueError(f"start pose ({x}, {y}): the foot-bot's body (radius {radius} m) overlaps circle "
-                             f"{c['index']} (centre {c['c'].tolist()}, radius {c['r']}) by more than 1 mm")
+    rects = [((b["lo"][0] + b["hi"][0]) / 2, (b["lo"][1] + b["hi"][1]) / 2, b["hi"][0] - b["lo"][0],
+              b["hi"][1] - b["lo"][1]) for b in boxes]
+    d, j = free_clearance(x, y, rects, [(c["c"][0], c["c"][1], c["r"]) for c in cylinders])
+    if d >= radius - CONTACT_SLACK:
+        return
+    if j < len(boxes):
+        b = boxes[j]
+        raise ValueError(f"start pose ({x}, {y}): the foot-bot's body (radius {radius} m) overlaps box "
+                         f"{b['index']} (lo={b['lo'].tolist()}, hi={b['hi'].tolist()}) by more than 1 mm")
+    c = cylinders[j - len(boxes)]
+    raise ValueError(f"start pose ({x}, {y}): the foot-bot's body (radius {radius} m) overlaps circle "
+                     f"{c['index']} (centre {c['c'].tolist()}, radius {c['r']}) by more than 1 mm")
 
 
 def _arena_box(boxes, cylinders, pose, radius, size, center, height):
