@@ -65,3 +65,22 @@ def test_layout_table_names_every_module():
     rows = set(re.findall(r"^\| `([a-z_0-9]+)` \|", _table_after("## Layout"), re.M))
     modules = {p.stem for p in (ROOT / "bnjax").glob("*.py") if p.stem != "__init__"}
     assert rows == modules, (modules - rows, rows - modules)
+
+
+def test_every_repository_file_a_tracked_text_names_exists():
+    """A repository path (scripts/..., results/..., docs/... with a file extension) in any
+    tracked doc, script or config must exist: a renamed script (check_subgrid.py) once
+    left its old name in results/REPRODUCTION.md."""
+    import subprocess
+
+    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    pattern = re.compile(r"(?<![\w/.])((?:scripts|configs|results|bnjax|tests|docs|examples)/[\w./-]+"
+                         r"\.(?:py|sh|toml|md|csv|json|png|npz|gif|lua|argos|txt))")
+    named = {}
+    for path in tracked:
+        if path.endswith((".md", ".py", ".sh", ".toml")):
+            for m in pattern.findall((ROOT / path).read_text(errors="replace")):
+                named.setdefault(m, path)
+    assert len(named) > 50  # the docs do name files
+    missing = {p: where for p, where in named.items() if not (ROOT / p).exists()}
+    assert not missing, missing
