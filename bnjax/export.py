@@ -1171,6 +1171,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     Raises ValueError for an unfinished run, a replica that does not exist, or an arena,
     mechanism or start pose the exporter cannot express (naming it), before any row is
     written."""
+    import dataclasses
     import json
 
     from bnjax import grid, rundir
@@ -1208,7 +1209,9 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
                 "trial_index": epoch, "mode": mode, "pose": pose, "noise": level, "ticks": ticks,
                 "fitness_in_bnjax": float(hist["fitness"][row, epoch]),
                 "nodes": np.asarray(start.nodes).tolist(), "coupling": np.asarray(params.coupling).tolist()}
-        planned.append((Path(out) / f"row{row}", texts, info, params))
+        # robot.npz is the robot as exported: the experiment's noise level, not the run's
+        saved = dataclasses.replace(params, noise=np.asarray(level, np.float32))
+        planned.append((Path(out) / f"row{row}", texts, info, saved))
     for d, texts, info, params in planned:
         _write_texts(d, texts, log)
         (d / EXPORT_INFO).write_text(json.dumps(info, indent=1))

@@ -2,6 +2,7 @@
 exported controller, run in a real Lua interpreter on the readings of bnjax's rollout
 from the exported start (a stand-in for ARGoS), writes a log that import-log accepts."""
 
+import dataclasses
 import json
 import xml.etree.ElementTree as ET
 
@@ -74,6 +75,9 @@ def test_export_then_import_log_round_trip(run, tmp_path):
     p_run = rundir.replay_start(run, exp, hist, info["row"], "best")[0]
     p_exp = export.load_robot(d / "robot.npz")
     assert jax.tree.structure(p_run) == jax.tree.structure(p_exp)
+    # exported with --noise 0: robot.npz holds the exported level, everything else the run's
+    assert float(p_run.noise) > 0 and np.asarray(p_exp.noise).dtype == np.float32 and float(p_exp.noise) == 0.0
+    p_exp = dataclasses.replace(p_exp, noise=p_run.noise)
     for a, b in zip(jax.tree.leaves(p_run), jax.tree.leaves(p_exp)):
         assert np.asarray(a).dtype == np.asarray(b).dtype
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
