@@ -74,16 +74,24 @@ class Trial(NamedTuple):
 
 
 def random_pose(key, arena: Arena, bot: FootBot = FOOTBOT, tries: int = 64):
-    """(x, y, heading): a uniform pose whose body clears every obstacle by 1 cm.
+    """(x, y, heading): a uniform pose whose body clears every obstacle by 1 cm (the
+    pose of `random_pose_found`, which also says whether one was found)."""
+    return random_pose_found(key, arena, bot, tries)[0]
 
-    Draws `tries` candidates in the bounding square of the obstacles and keeps the first
-    that is free (the paper arena's free fraction is ~0.6, so 64 tries miss with
-    probability ~1e-26; `bnjax.config` refuses arenas with under 2% free)."""
+
+def random_pose_found(key, arena: Arena, bot: FootBot = FOOTBOT, tries: int = 64):
+    """((x, y, heading), found bool[]): the first of `tries` uniform candidates in the
+    bounding box of the obstacles (`arena.bounding_box`: boxes and circles) whose body
+    clears every obstacle by 1 cm, and a uniform heading. found is False when no
+    candidate does; the pose is then candidate 0, which overlaps an obstacle, and the
+    caller must refuse it (`grid.make_batch` does). The paper arena's free fraction is
+    ~0.6, so 64 tries miss with probability ~1e-26; `bnjax.config` refuses arenas with
+    under 2% free, where 64 tries miss with probability up to 0.98**64 = 0.27."""
+    from bnjax.arena import bounding_box
     from bnjax.physics import contacts
 
     kp, kh = jax.random.split(key)
-    lo = arena.box_lo.min(axis=0) if arena.num_boxes else jnp.full((2,), -1.5)
-    hi = arena.box_hi.max(axis=0) if arena.num_boxes else jnp.full((2,), 1.5)
+    lo, hi = bounding_box(arena)
     cand = jax.random.uniform(kp, (tries, 2), minval=lo, maxval=hi)
 
     def free(p):  # d is 0 (box) or negative (circle) when the centre is inside
@@ -92,7 +100,7 @@ def random_pose(key, arena: Arena, bot: FootBot = FOOTBOT, tries: int = 64):
 
     ok = jax.vmap(free)(cand)
     p = cand[jnp.argmax(ok)]
-    return p[0], p[1], jax.random.uniform(kh, (), minval=-jnp.pi, maxval=jnp.pi)
+    return (p[0], p[1], jax.random.uniform(kh, (), minval=-jnp.pi, maxval=jnp.pi)), jnp.any(ok)
 
 
 def init_life(key, net: BooleanNetwork, arena: Arena, protocol: Protocol, bot: FootBot = FOOTBOT,

@@ -213,6 +213,26 @@ def paper_arena(size: float = 3.0, wall: float = 0.1, central_box: float = 1.0,
     return make_arena(boxes=boxes, cull_reach=cull_reach)
 
 
+def bounding_box(arena: Arena) -> tuple[jax.Array, jax.Array]:
+    """(lo, hi), float32[2] each: the smallest axis-aligned rectangle holding every
+    obstacle, boxes and circles (m), where random start poses are drawn (as
+    `bnjax.config` checks them); the square |x|, |y| <= 1.5 for an arena without any.
+
+    Inside the paper's walls (the circles lie within them, as the config requires) it is
+    the walls' outer square, as it was before circles counted here."""
+    los, his = [], []
+    if arena.num_boxes:
+        los.append(arena.box_lo.min(axis=0))
+        his.append(arena.box_hi.max(axis=0))
+    if arena.num_circles:
+        r = arena.circle_radius[:, None]
+        los.append((arena.circle_centre - r).min(axis=0))
+        his.append((arena.circle_centre + r).max(axis=0))
+    if not los:
+        return jnp.full((2,), -1.5, jnp.float32), jnp.full((2,), 1.5, jnp.float32)
+    return jnp.stack(los).min(axis=0), jnp.stack(his).max(axis=0)
+
+
 def with_circles(arena: Arena, centres: jax.Array, radius) -> Arena:
     """Append circles (e.g. other robots) after the arena's own circles."""
     centres = jnp.asarray(centres, jnp.float32).reshape(-1, 2)

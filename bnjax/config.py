@@ -112,7 +112,7 @@ FIELDS: dict[str, Field] = {
     "arena.central_box": Field(float, 1.0, lo=0.0, hi=100.0, doc="side of the central square box (m), layout 'paper' only (0: none)"),
     "arena.boxes": Field(list, (), sweepable=False, doc="extra boxes [[cx, cy, size_x, size_y], ...] (m), after the layout's"),
     "arena.cylinders": Field(list, (), sweepable=False, doc="cylinders [[cx, cy, radius], ...] (m)"),
-    "arena.start_pose": Field(str, "fixed", choices=START_POSES, doc="'fixed': every replica starts at arena.start; 'random': a uniform free pose per replica"),
+    "arena.start_pose": Field(str, "fixed", choices=START_POSES, doc="'fixed': every replica starts at arena.start; 'random': a uniform free pose per replica, drawn in the bounding box of the obstacles (boxes and cylinders)"),
     "arena.start": Field(list, (-1.25, 0.0, -90.0), sweepable=False, doc="[x, y, heading] of the fixed start pose (m, m, degrees)"),
     "arena.starts": Field(list, (), sweepable=False, doc="[[x, y, heading], ...]: fixed start poses of several robots (m, m, degrees); robot r takes the r-th (empty: arena.start, one robot)"),
     # [network]
@@ -524,6 +524,13 @@ def _validate_cells(exp: Experiment) -> None:
         if distinct and n < s + 3:
             raise ConfigError(f"network.n = {n}{where}: must be >= {s + 3} when sensors need distinct free "
                               "non-output nodes (random initial coupling or distinct_uncoupled perturbation)")
+        if mech in ("outputs", "inputs_outputs") and c["mechanism.exclude_outputs"] and n < s + 3:
+            # the 24 sensor-fed nodes and the two outputs fill n = 26: a moved output
+            # would have to land on a sensor-fed node, which exclude_outputs forbids
+            raise ConfigError(f"network.n = {n}{where}: mechanism.name = {mech!r} with "
+                              f"mechanism.exclude_outputs = true needs n >= {s + 3}, so that an output can move to "
+                              f"a node that is neither sensor-fed ({s} nodes) nor the other output; or set "
+                              "mechanism.exclude_outputs = false")
         arena_key = (c["arena.layout"], c["arena.size"], c["arena.wall"], c["arena.central_box"],
                      c["arena.start_pose"], c["robot.count"])
         if arena_key not in seen_arenas:
@@ -536,15 +543,15 @@ def _validate_robots(c: Cell, where: str) -> None:
     m = c["robot.count"]
     if m > 1 and c["robot.physics"] != "dynamics2d":
         raise ConfigError(f"robot.count = {m} needs robot.physics = 'dynamics2d', not {c['robot.physics']!r}: the "
-                          f"velocity rule does not model robots pushing robots (MODEL.md, 'Several robots'){where}")
+                          f"velocity rule does not model robots pushing robots (docs/model.md, 'Several robots in one arena'){where}")
     if m > 1 and c["arena.start_pose"] == "fixed" and len(c["arena.starts"]) < m:
         raise ConfigError(f"robot.count = {m} with arena.start_pose = 'fixed' needs {m} poses in arena.starts, "
                           f"which lists {len(c['arena.starts'])}{where}; or use arena.start_pose = 'random'")
     if m > 1:
         fit = robots_that_fit(c)
         if m > fit:
-            raise ConfigError(f"robot.count = {m}: at most {fit} robots fit in this arena with MODEL.md's start "
-                              f"clearances (centres more than 2R = {2 * _R:.4f} m apart, bodies 1 cm clear of "
+            raise ConfigError(f"robot.count = {m}: at most {fit} robots fit in this arena with the start "
+                              f"clearances of docs/model.md (centres more than 2R = {2 * _R:.4f} m apart, bodies 1 cm clear of "
                               f"every obstacle; counted on a hexagonal packing){where}")
         most = fit // RANDOM_FIT_FRACTION
         if c["arena.start_pose"] == "random" and m > most:

@@ -146,8 +146,9 @@ def build_batch(keys, rows: dict, program: Program, arena: Arena):
       keys: [B] replica keys; rows: dict of float32[B] traced values and bool[B] "dual".
     Returns:
       (params, life, placed), each with a leading axis B. One robot per arena: its
-      `robot.Params` and `adaptation.Life`, placed None. M robots: `robot.Params` [B, M],
-      `swarm.SwarmLife`, placed bool[B, M] (False: a random start pose not found).
+      `robot.Params` and `adaptation.Life`, placed bool[B, 1] with random start poses
+      (None with fixed ones). M robots: `robot.Params` [B, M], `swarm.SwarmLife`,
+      placed bool[B, M]. placed False: no random start pose was found.
       Robot r of an arena has key fold_in(replica key, r), split as one robot's is.
     """
     m = program.robots
@@ -163,7 +164,10 @@ def build_batch(keys, rows: dict, program: Program, arena: Arena):
                                             row["temperature"])
             params = robot.Params(net, arena, c0, row["dual"], row["noise"], row["saturation"], row["threshold"],
                                   row["wheel_speed"], program.noise_stream)
-            return params, life, None
+            placed = None
+            if program.protocol.start_pose == "random":  # the pose init_life drew, found or not
+                placed = adaptation.random_pose_found(adaptation.life_keys(k_life)[3], arena, program.bot)[1][None]
+            return params, life, placed
         split = jax.vmap(lambda r: jax.random.split(jax.random.fold_in(key, r)))(jnp.arange(m))
         nets = jax.vmap(lambda k: network(k, row))(split[:, 0])
         if program.shared_network:
@@ -215,6 +219,11 @@ def make_batch(exp: cfg.Experiment, cells: list, cell_ids: list[int], program: P
         a, r = map(int, np.argwhere(~np.asarray(placed))[0])
         cells_all = exp.cells()
         cell = cells_all[int(rows["cell"][a])]
+        if program.robots == 1:
+            raise cfg.ConfigError(
+                f"arena.start_pose = 'random': replica {int(rows['replica'][a])} (n = {program.n}, bias = "
+                f"{rows['bias'][a]}) found no start pose clear of the obstacles in 64 tries: too little of the "
+                "obstacles' bounding box is free (bnjax.arena.bounding_box); give the pose in arena.start")
         raise cfg.ConfigError(
             f"arena.start_pose = 'random': robot {r} of replica {int(rows['replica'][a])} (n = {program.n}, "
             f"bias = {rows['bias'][a]}, robot.count = {program.robots}) found no start pose clear of the obstacles "

@@ -294,6 +294,13 @@ def write_new(out: Path, exp: cfg.Experiment) -> dict:
     return meta
 
 
+def discard_new(out: Path) -> None:
+    """Undo `write_new` for a run refused before its first epoch: remove its config.toml
+    and metadata.json (the lock, if held, is its holder's to release)."""
+    for name in ("metadata.json", "config.toml"):
+        (out / name).unlink(missing_ok=True)
+
+
 def write_meta(out: Path, meta: dict) -> None:
     write_atomic(out / "metadata.json", json.dumps(meta, indent=2))
 

@@ -107,23 +107,39 @@ class Run:
         writes the directory, the others wait for it (and share its error if it fails)."""
         check_plan(exp)
         _agree_on(exp, out)
-        if not _primary():
+        if not _primary():  # builds its share first: a refusal found there reaches every process
+            try:
+                run = cls(exp, Path(out), None)
+            except BaseException as e:
+                distributed.report_status("create", f"{type(e).__name__}: {e}")
+                raise
             distributed.report_status("create", None)
-            return cls(exp, Path(out), None)
-        lock = None
+            return run
+        lock, written = None, False
         try:
             out = rundir.prepare_new(out)
             lock = rundir.Lock(out, "run").acquire()
             if any(p.name != rundir.LOCK for p in out.iterdir()):
                 raise RunDirError(f"{out} was written by another process meanwhile; a run needs a new directory")
             rundir.write_new(out, exp)  # first: a run killed while compiling is resumable
+            written = True
             run = cls(exp, out, lock)
         except BaseException as e:
+            if written and isinstance(e, cfg.ConfigError):
+                # refused while building the batches (a random start pose not found): nothing
+                # was computed, so leave no run behind that `run` would refuse to overwrite
+                rundir.discard_new(out)
             if lock is not None:
                 lock.release()
             distributed.report_status("create", f"{type(e).__name__}: {e}")
             raise
-        distributed.report_status("create", None)
+        try:
+            distributed.report_status("create", None)
+        except distributed.DistributedError as e:
+            if "ConfigError: " in str(e):  # another process's share was refused while building
+                rundir.discard_new(out)
+            lock.release()
+            raise
         return run
 
     @classmethod

@@ -328,11 +328,11 @@ def random_poses(keys: jax.Array, arena: Arena, bot: FootBot = FOOTBOT, tries: i
     body clears every obstacle by 1 cm and whose centre lies more than 2R from every
     robot placed before it; placed[r] is False when none of its candidates does (its pose
     is then a candidate that overlaps: the caller must refuse the batch)."""
+    from bnjax.arena import bounding_box
     from bnjax.physics import contacts
 
     m = keys.shape[0]
-    lo = arena.box_lo.min(axis=0) if arena.num_boxes else jnp.full((2,), -1.5)
-    hi = arena.box_hi.max(axis=0) if arena.num_boxes else jnp.full((2,), 1.5)
+    lo, hi = bounding_box(arena)
 
     def candidates(key):
         kp, kh = jax.random.split(key)

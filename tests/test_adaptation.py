@@ -133,6 +133,22 @@ def test_outputs_mechanism_moves_only_outputs():
     assert np.array_equal(p.network.inputs, NET.inputs) and np.array_equal(p.network.tables, NET.tables)
 
 
+def test_outputs_mechanism_at_the_smallest_n_uses_the_one_free_node():
+    """n = 27 with identity coupling: nodes 0..23 sensor-fed, outputs 26 and 25, node 24
+    the only one free. One move takes node 24; a second takes the node the first left.
+    (At n = 26 no node is free and the config refuses the combination, tests/test_config.py.)"""
+    net = bn.random_network(jax.random.key(6), 27, 0.5)
+    params = robot.make_params(net, ARENA, jnp.arange(24, dtype=jnp.int32))
+    m = mech.Outputs()
+    g = m.init(net, params.coupling)
+    seen = set()
+    for new, q in proposals(lambda k: m.propose(k, g, params), 100):
+        o = tuple(np.asarray(new["outputs"]).tolist())
+        assert o in {(24, 25), (26, 24)} if int(q) == 1 else o in {(25, 24), (24, 26)}, (o, int(q))
+        seen.add(o)
+    assert len(seen) == 4
+
+
 def test_inputs_outputs_mechanism_respects_current_outputs():
     m = mech.InputsOutputs(p_outputs=1.0)
     g = m.init(NET, mech.initial_coupling(jax.random.key(1), NET, "random", True, 24))
@@ -276,6 +292,47 @@ def test_random_start_pose_is_free():
         x, y, h = ad.random_pose(jax.random.key(k), ARENA)
         d, _ = contacts(jnp.array([x, y]), ARENA)
         assert float(d.min()) > 0.085 + 0.01
+
+
+def test_random_start_pose_is_drawn_among_circles_too():
+    """The candidates fill the bounding box of boxes and circles. One 0.28 x 0.46 m box and
+    a circle of radius 2 m beside it (config_fuzz.py found this arena): drawn in the box's
+    own bounds, as the sampler once did, every candidate lay inside the box and the robot
+    started there; the free room is the bounding box's corners outside the circle."""
+    from bnjax.arena import bounding_box, make_arena
+    from bnjax.physics import contacts
+
+    arena = make_arena(boxes=[(0.54, 0.09, 0.28, 0.46)], circles=[(1.06, 0.22, 2.0)])
+    lo, hi = (np.asarray(v) for v in bounding_box(arena))
+    np.testing.assert_allclose(lo, [1.06 - 2.0, 0.22 - 2.0], rtol=1e-6)
+    np.testing.assert_allclose(hi, [1.06 + 2.0, 0.22 + 2.0], rtol=1e-6)
+    draw = jax.jit(jax.vmap(lambda k: ad.random_pose_found(k, arena)))
+    (x, y, _), found = draw(jax.random.split(jax.random.key(0), 50))
+    assert bool(np.all(found))
+    for px, py in zip(np.asarray(x), np.asarray(y)):
+        d, _ = contacts(jnp.array([px, py]), arena)
+        assert float(d.min()) > 0.085 + 0.01 and lo[0] <= px <= hi[0] and lo[1] <= py <= hi[1]
+    # the paper arena's box is the walls' outer square, circles or not (the same draws)
+    walls = bounding_box(ARENA)
+    assert np.array_equal(walls[0], np.float32([-1.55, -1.55])) and np.array_equal(walls[1], np.float32([1.55, 1.55]))
+    with_circle = make_arena(boxes=[(1.5, 0, 0.1, 3.0), (-1.5, 0, 0.1, 3.0), (0, 1.5, 3.0, 0.1), (0, -1.5, 3.0, 0.1)],
+                             circles=[(1.2, -1.2, 0.25)])
+    assert all(np.array_equal(a, b) for a, b in zip(bounding_box(with_circle), walls))
+
+
+def test_a_random_start_pose_not_found_is_refused():
+    """A free strip about 4.5% of the bounding box: the config's 2% check passes, and one
+    of 40 replicas misses in its 64 tries (each does with probability about 0.955**64 = 5%);
+    make_batch refuses the run naming the replica, instead of starting it inside a box."""
+    d = {"experiment": {"preset": "paper", "replicas": 40}, "protocol": {"trials": 1, "ticks": 1},
+         "arena": {"layout": "none", "boxes": [[0.0, 0.0, 2.0, 2.0], [1.2, 0.0, 0.01, 0.01]],
+                   "start_pose": "random"}}
+    exp = cfg.from_dict(d)
+    cells = exp.cells()
+    program = grid.program_of(cells)
+    with pytest.raises(cfg.ConfigError, match=r"arena.start_pose = 'random': replica \d+ .* found no start pose "
+                                              r"clear of the obstacles in 64 tries.*arena.start"):
+        grid.make_batch(exp, cells, list(range(len(cells))), program, grid.arena_of(cells[0]))
 
 
 def test_last_and_best_trial_replay_exactly():

@@ -119,6 +119,26 @@ def test_run_refuses_bad_config_before_compute(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_refusal_found_while_building_leaves_no_run(tmp_path):
+    """A random start pose that cannot be found is refused by make_batch, after the run
+    directory was written: it is removed again, so the user can fix the config and run
+    into the same --out (it once stayed as a 'running' run that `run` would not overwrite)."""
+    miss = tmp_path / "miss.toml"
+    miss.write_text('[experiment]\npreset = "paper"\nreplicas = 40\n[protocol]\ntrials = 1\nticks = 1\n'
+                    '[arena]\nlayout = "none"\nboxes = [[0.0, 0.0, 2.0, 2.0], [1.2, 0.0, 0.01, 0.01]]\n'
+                    'start_pose = "random"\n')
+    out = tmp_path / "out"
+    r = bnjax("run", str(miss), "--out", str(out))
+    assert r.returncode == 2, r.stderr
+    assert "found no start pose clear of the obstacles in 64 tries" in r.stderr
+    assert not out.exists() or not any(out.iterdir())
+    fixed = tmp_path / "fixed.toml"
+    fixed.write_text(miss.read_text().replace('start_pose = "random"', "start = [1.15, 0.9, 0.0]")
+                     .replace("replicas = 40", "replicas = 1"))
+    r = bnjax("run", str(fixed), "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+
+
 def test_report_writes_every_file(uninterrupted, tmp_path):
     full, _ = uninterrupted
     r = bnjax("report", str(full), "--out", str(tmp_path / "rep"))

@@ -127,6 +127,21 @@ def test_identity_coupling_needs_room_for_outputs():
         cfg.from_dict(d)
 
 
+@pytest.mark.parametrize("name", ["outputs", "inputs_outputs"])
+def test_moving_outputs_needs_a_free_node(name):
+    """At n = 26 the 24 sensor-fed nodes and the two outputs fill the network: with
+    exclude_outputs an output could only move onto a sensor-fed node (found by
+    scripts/config_fuzz.py: the proposal then put an output on node 0)."""
+    d = {"experiment": {"preset": "authors"}, "network": {"n": 26},
+         "mechanism": {"name": name, "perturbation": "with_replacement", "exclude_outputs": True}}
+    with pytest.raises(cfg.ConfigError, match=rf"network.n = 26: mechanism.name = '{name}' with "
+                                              r"mechanism.exclude_outputs = true needs n >= 27"):
+        cfg.from_dict(d)
+    cfg.from_dict(d | {"network": {"n": 27}})
+    d["mechanism"]["exclude_outputs"] = False
+    cfg.from_dict(d)  # outputs may then move onto sensor-fed nodes
+
+
 FLOAT_FIELDS = [k for k, f in cfg.FIELDS.items() if f.type is float]
 
 

@@ -244,6 +244,23 @@ def test_processes_with_different_xla_cpu_flags_stop_before_any_compute(tmp_path
     assert not (tmp_path / "run").exists()
 
 
+def test_a_refusal_in_one_process_share_stops_every_process(tmp_path):
+    """Replica 13 of this arena finds no random start pose (tests/test_adaptation.py);
+    with 14 replicas on 2 processes it is process 1's alone. Process 1 refuses while
+    building its share, process 0 hears of it before any compute (not at a collective,
+    after the heartbeat timeout), and the run directory is left empty."""
+    cfg = tmp_path / "miss.toml"
+    cfg.write_text('[experiment]\npreset = "paper"\nreplicas = 14\n[protocol]\ntrials = 1\nticks = 1\n'
+                   '[arena]\nlayout = "none"\nboxes = [[0.0, 0.0, 2.0, 2.0], [1.2, 0.0, 0.01, 0.01]]\n'
+                   'start_pose = "random"\n')
+    procs = _launch(cfg, tmp_path / "run", 2, free_port())
+    codes, errs = _wait(procs, timeout=300)
+    assert codes == [2, 2], "\n\n".join(e[-3000:] for e in errs)
+    assert "replica 13 (n = 100, bias = 0.5) found no start pose" in errs[1]
+    assert "process 1 could not create the run: ConfigError: arena.start_pose = 'random': replica 13" in errs[0]
+    assert not (tmp_path / "run").exists() or not any((tmp_path / "run").iterdir())
+
+
 def test_unreachable_coordinator_is_a_clear_error(tmp_path):
     cfg = tmp_path / "mp.toml"
     cfg.write_text(CONFIG.format(seed=5))
