@@ -202,8 +202,9 @@ def _type_name(t) -> str:
 def _check_type(name: str, value, t):
     if t is float:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        if ok and not math.isfinite(value) and not (name == "protocol.initial_best" and value == -math.inf):
-            allowed = " or -inf" if name == "protocol.initial_best" else ""
+        minus_inf_ok = name.split("[")[0] == "protocol.initial_best"  # also as a swept value, name[i]
+        if ok and not math.isfinite(value) and not (minus_inf_ok and value == -math.inf):
+            allowed = " or -inf" if minus_inf_ok else ""
             raise ConfigError(f"{name} = {value!r}: must be a finite number{allowed}")
     elif t is int:
         ok = isinstance(value, int) and not isinstance(value, bool)
@@ -595,14 +596,20 @@ def robots_that_fit(cell, clearance: float = 0.01) -> int:
 
 
 def _validate_start_poses(c: Cell, boxes, circles, where: str) -> None:
-    """Fixed start poses: every body clear of every obstacle, centres more than 2R apart."""
+    """Fixed start poses: every centre inside the obstacles' bounding box (the arena a
+    replay's `robot.check_pose` and the random poses use: inside the walls, for a walled
+    layout), every body clear of every obstacle, centres more than 2R apart."""
     poses = start_poses(c)
     name = "arena.starts" if c["arena.starts"] else "arena.start"
+    lo, hi = _bounds(boxes, circles)
     for i, (x, y, _) in enumerate(poses):
+        label = f"{name}[{i}] = {list(poses[i])}" if c["arena.starts"] else f"{name} = {list(poses[i])}"
+        if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]):
+            raise ConfigError(f"{label}: lies outside the arena, the bounding box [{lo[0]:g}, {hi[0]:g}] x "
+                              f"[{lo[1]:g}, {hi[1]:g}] of its obstacles (walls, boxes, cylinders){where}")
         d, j = free_clearance(x, y, boxes, circles)
         if d < _R:
             what = f"box {j} {list(boxes[j])}" if j < len(boxes) else f"cylinder {j - len(boxes)} {list(circles[j - len(boxes)])}"
-            label = f"{name}[{i}] = {list(poses[i])}" if c["arena.starts"] else f"{name} = {list(poses[i])}"
             raise ConfigError(f"{label}: the robot body (radius {_R:.4f} m) overlaps {what} (arena order: walls, "
                               f"central box, arena.boxes; then arena.cylinders){where}")
     for i in range(len(poses)):

@@ -38,7 +38,7 @@ import numpy as np
 from bnjax import dynamics2d
 from bnjax import network as bn
 from bnjax import physics, sensing, threefry
-from bnjax.arena import Arena
+from bnjax.arena import Arena, bounding_box
 from bnjax.constants import CONTACT_SLACK, FOOTBOT, FootBot
 from bnjax.network import BooleanNetwork
 
@@ -409,7 +409,7 @@ def rollout(params: Params, state: State, ticks: int, record: bool = False, bot:
 
 def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT) -> None:
     """Raise ValueError for a concrete pose that is not finite, lies outside the arena's
-    obstacles' bounding box, or overlaps an obstacle by more than 1 mm (a robot in contact
+    obstacles' bounding box (`arena.bounding_box`: boxes and circles), or overlaps an obstacle by more than 1 mm (a robot in contact
     overlaps by a fraction of a millimetre; more means it was placed inside)."""
     p = np.asarray(state.pos, np.float64) + np.asarray(state.pos_lo, np.float64)
     h = float(state.heading)
@@ -417,11 +417,12 @@ def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT) -> None:
         raise ValueError(f"pose = ({p[0]}, {p[1]}, {h}): x, y and heading must be finite")
     lo_b, hi_b = np.asarray(arena.box_lo, np.float64), np.asarray(arena.box_hi, np.float64)
     cc, cr = np.asarray(arena.circle_centre, np.float64), np.asarray(arena.circle_radius, np.float64)
-    if len(lo_b):
-        lo, hi = lo_b.min(0), hi_b.max(0)
+    if len(lo_b) or len(cr):
+        lo, hi = (np.asarray(v, np.float64) for v in bounding_box(arena))
         if np.any(p < lo) or np.any(p > hi):
-            raise ValueError(f"pose ({p[0]:.4f}, {p[1]:.4f}) lies outside the arena ([{lo[0]}, {hi[0]}] x "
-                             f"[{lo[1]}, {hi[1]}])")
+            raise ValueError(f"pose ({p[0]:.4f}, {p[1]:.4f}) lies outside the arena, the bounding box "
+                             f"[{lo[0]:g}, {hi[0]:g}] x [{lo[1]:g}, {hi[1]:g}] of its obstacles")
+    if len(lo_b):
         d = np.hypot(*(p - np.clip(p, lo_b, hi_b)).T)
         inside = np.all((p >= lo_b) & (p <= hi_b), axis=1)
         d = np.where(inside, -1.0, d)

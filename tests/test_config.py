@@ -142,7 +142,32 @@ def test_moving_outputs_needs_a_free_node(name):
     cfg.from_dict(d)  # outputs may then move onto sensor-fed nodes
 
 
+def test_start_poses_must_lie_in_the_arena():
+    """A fixed start beyond the paper arena's walls clears every obstacle, and was once
+    accepted: the run drove outside the arena and `bnjax report`'s replay then refused the
+    pose (robot.check_pose). The arena is the bounding box of its obstacles, cylinders
+    included (layout 'none': a cylinder beyond the boxes widens it)."""
+    for start in ([2.0, 0.0, 0.0], [1.6, 1.6, 0.0]):
+        with pytest.raises(cfg.ConfigError, match=rf"arena.start = \[{start[0]}, {start[1]}, 0.0\]: lies outside "
+                                                  r"the arena, the bounding box \[-1.55, 1.55\] x \[-1.55, 1.55\]"):
+            cfg.from_dict({"experiment": {"preset": "paper"}, "arena": {"start": start}})
+    none = {"layout": "none", "boxes": [[0.0, 0.0, 0.5, 0.5]], "cylinders": [[2.0, 0.0, 0.5]]}
+    cfg.from_dict({"experiment": {"preset": "paper"}, "arena": none | {"start": [1.4, 0.4, 0.0]}})
+    with pytest.raises(cfg.ConfigError, match=r"arena.starts\[1\] = \[1.4, 0.6, 0.0\]: lies outside the arena"):
+        cfg.from_dict({"experiment": {"preset": "paper"}, "robot": {"count": 2, "physics": "dynamics2d"},
+                       "arena": none | {"starts": [[1.4, 0.3, 0.0], [1.4, 0.6, 0.0]]}})
+
+
 FLOAT_FIELDS = [k for k, f in cfg.FIELDS.items() if f.type is float]
+
+
+def test_minus_inf_initial_best_may_be_swept():
+    """-inf is allowed as a swept value too (it was refused as 'initial_best[1] = -inf:
+    must be a finite number'; found by scripts/config_fuzz.py)."""
+    exp = cfg.from_dict(_with("protocol.initial_best", [0.5, -math.inf]))
+    assert sorted(c["protocol.initial_best"] for c in exp.cells()) == [-math.inf, 0.5]
+    with pytest.raises(cfg.ConfigError, match=r"protocol.initial_best\[1\] = inf: must be a finite number or -inf"):
+        cfg.from_dict(_with("protocol.initial_best", [0.5, math.inf]))
 
 
 @given(field=st.sampled_from(FLOAT_FIELDS), bad=st.sampled_from([math.nan, math.inf, -math.inf]))

@@ -73,6 +73,20 @@ def test_bad_poses(pose, message):
         robot.rollout(params(), st_, 5)
 
 
+def test_a_pose_beside_a_cylinder_beyond_the_boxes_is_in_the_arena():
+    """The arena's extent counts circles too: (1.4, 0.4) lies beyond the box but inside the
+    cylinder's bounding square, and replays (bnjax report once refused it); (1.4, 0.6)
+    lies outside both."""
+    from bnjax.arena import make_arena
+
+    arena = make_arena(boxes=[(0.0, 0.0, 0.5, 0.5)], circles=[(2.0, 0.0, 0.5)])
+    p = robot.make_params(NET, arena, jnp.arange(24, dtype=jnp.int32))
+    robot.rollout(p, robot.init_state(jax.random.key(1), 40, (1.4, 0.4, 0.0)), 3)
+    with pytest.raises(ValueError, match=r"pose \(1.4000, 0.6000\) lies outside the arena, the bounding box "
+                                         r"\[-0.25, 2.5\] x \[-0.5, 0.5\] of its obstacles"):
+        robot.rollout(p, robot.init_state(jax.random.key(1), 40, (1.4, 0.6, 0.0)), 3)
+
+
 def test_init_state_and_save_network(tmp_path):
     with pytest.raises(ValueError, match=r"n = 0: the number of nodes must be an integer >= 1"):
         robot.init_state(jax.random.key(0), 0)
