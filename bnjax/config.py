@@ -113,7 +113,7 @@ FIELDS: dict[str, Field] = {
     "arena.boxes": Field(list, (), sweepable=False, doc="extra boxes [[cx, cy, size_x, size_y], ...] (m), after the layout's"),
     "arena.cylinders": Field(list, (), sweepable=False, doc="cylinders [[cx, cy, radius], ...] (m)"),
     "arena.start_pose": Field(str, "fixed", choices=START_POSES, doc="'fixed': every replica starts at arena.start; 'random': a uniform free pose per replica, drawn in the bounding box of the obstacles (boxes and cylinders)"),
-    "arena.start": Field(list, (-1.25, 0.0, -90.0), sweepable=False, doc="[x, y, heading] of the fixed start pose (m, m, degrees)"),
+    "arena.start": Field(list, (-1.25, 0.0, -90.0), sweepable=False, doc="[x, y, heading] of the fixed start pose (m, m, degrees): inside the bounding box of the obstacles, clear of every one"),
     "arena.starts": Field(list, (), sweepable=False, doc="[[x, y, heading], ...]: fixed start poses of several robots (m, m, degrees); robot r takes the r-th (empty: arena.start, one robot)"),
     # [network]
     "network.n": Field(int, 100, lo=4, hi=100_000, doc="nodes of each network"),
