@@ -394,6 +394,14 @@ def pose_problems(cell, xs, ys, slack: float, what: str) -> list[str]:
     return out
 
 
+def programs(exp) -> list[tuple[list[int], list]]:
+    """(cell ids, cells) of each program, in the order the grid groups them."""
+    groups: dict = {}
+    for i, c in enumerate(exp.cells()):
+        groups.setdefault(c.static(), []).append((i, c))
+    return [([g[0] for g in group], [g[1] for g in group]) for group in groups.values()]
+
+
 def initial_pose_check(exp) -> list[str]:
     """Start poses as the library builds them (make_batch), checked against the arena."""
     import jax
@@ -401,12 +409,7 @@ def initial_pose_check(exp) -> list[str]:
     from bnjax import grid
 
     problems = []
-    cells = exp.cells()
-    groups: dict = {}
-    for i, c in enumerate(cells):
-        groups.setdefault(c.static(), []).append((i, c))
-    for group in groups.values():
-        ids, cs = [g[0] for g in group], [g[1] for g in group]
+    for ids, cs in programs(exp):
         program = grid.program_of(cs)
         arena = grid.arena_of(cs[0])
         try:
@@ -519,11 +522,7 @@ def check_run(exp, out: Path) -> list[str]:
 def check_final(exp, out: Path, h: dict) -> list[str]:
     p = []
     fin = dict(np.load(out / "final.npz"))
-    # programs in order of first appearance of their static values (as the grid groups them)
-    groups: dict = {}
-    for c in exp.cells():
-        groups.setdefault(c.static(), []).append(c)
-    for pi, cs in enumerate(groups.values()):
+    for pi, (_, cs) in enumerate(programs(exp)):  # final.npz's p0/, p1/, ... in this order
         c = cs[0]
         n = c["network.n"]
         pre = f"p{pi}/"
@@ -574,17 +573,10 @@ def check_final(exp, out: Path, h: dict) -> list[str]:
 def outputs_check(exp) -> list[str]:
     """Outputs mechanisms with exclude_outputs: the initial coupling (not stored for
     `outputs`) is needed; checked in-process on the built batch: no output node fed."""
-    import jax
-
     from bnjax import grid
 
     probs = []
-    cells = exp.cells()
-    groups: dict = {}
-    for i, c in enumerate(cells):
-        groups.setdefault(c.static(), []).append((i, c))
-    for group in groups.values():
-        ids, cs = [g[0] for g in group], [g[1] for g in group]
+    for ids, cs in programs(exp):
         c = cs[0]
         if c["mechanism.name"] != "outputs" or not c["mechanism.exclude_outputs"]:
             continue
@@ -601,7 +593,6 @@ def outputs_check(exp) -> list[str]:
             probs.append(f"outputs mechanism with exclude_outputs: {min(free)} nodes are neither sensor-fed nor "
                          f"outputs (n = {n}, coupling {coup[0].tolist()}, outputs {outs[0].tolist()}): an output "
                          "has nowhere allowed to move")
-    del jax
     return probs
 
 
