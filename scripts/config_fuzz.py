@@ -33,6 +33,10 @@ For each config:
     while its batches are built (random start poses that 64 tries missed: the config's
     check of the free room is a sampled one) counts as a refusal when the message names
     the field and the run directory is left empty.
+  * The same experiment runs again in-process with one epoch a chunk, stopped after the
+    first and resumed from its checkpoint (`Run.create`, `execute(stop_after=1)`,
+    `Run.open`): results.csv, history.npz and final.npz must equal the CLI run's bit for
+    bit (--no-resume-check skips it).
   * Then `bnjax report`, `bnjax analyse` and `bnjax export --replica 0` run on the
     finished directory (--post): each must exit 0, or 2 with its own message; exit 1 (a
     traceback, or an analysis replay that misses the stored fitness) is a failure.
@@ -629,6 +633,45 @@ def post_commands(out: Path, timeout: float) -> list[str]:
     return problems
 
 
+RESUME = True  # --no-resume-check turns it off
+
+
+def resume_check(exp, full: Path, work: Path) -> list[str]:
+    """The same experiment in this process with one epoch per chunk, stopped after the
+    first chunk and resumed from its checkpoint: results.csv, history.npz and final.npz
+    must equal the uninterrupted CLI run's bit for bit (chunking and resume invariance)."""
+    if max(c["protocol.trials"] for c in exp.cells()) < 2:
+        return []
+    from bnjax.runner import Run
+
+    out = work / "resumed"
+    shutil.rmtree(out, ignore_errors=True)
+    run = Run.create(exp.replace(run__chunk_epochs=1), out)
+    try:
+        run.execute(progress=False, stop_after=1)
+    finally:
+        run.close()
+    run = Run.open(out)
+    try:
+        if run.resumed_from != 1:
+            return [f"resume: the run stopped after one epoch resumed from {run.resumed_from}, not 1"]
+        run.execute(progress=False)
+    finally:
+        run.close()
+    problems = []
+    if (out / "results.csv").read_bytes() != (full / "results.csv").read_bytes():
+        problems.append("resume: results.csv of the chunked, stopped and resumed run differs from the CLI run's")
+    for name in ("history.npz", "final.npz"):
+        with np.load(full / name) as a, np.load(out / name) as b:
+            if sorted(a.files) != sorted(b.files):
+                problems.append(f"resume: {name} keys differ: {sorted(set(a.files) ^ set(b.files))}")
+                continue
+            bad = [k for k in a.files if not np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f")]
+            if bad:
+                problems.append(f"resume: {name} differs in {bad[:5]}")
+    return problems
+
+
 def cli_run(toml_text: str, work: Path, timeout: float) -> dict:
     work.mkdir(parents=True, exist_ok=True)
     path = work / "config.toml"
@@ -718,6 +761,11 @@ def evaluate(d: dict, bad: str | None, work: Path, timeout: float, cli_refusals:
         problems.append(f"reading the outputs failed: {type(e).__name__}: {e}")
     if not problems:
         problems += post_commands(r["out"], timeout)
+    if not problems and RESUME:
+        try:
+            problems += resume_check(exp, r["out"], work)
+        except Exception as e:
+            problems.append(f"resume check crashed: {type(e).__name__}: {e}")
     if problems:
         sig = re.sub(r"row \d+|\[[^\]]*\]|\([^)]*\)|-?[0-9][0-9.e+-]*", "#", problems[0])[:100]
         if rec["status"] is None:
@@ -809,9 +857,13 @@ def main(argv=None) -> int:
     ap.add_argument("--no-cli-refusals", action="store_true", help="do not give refused configs to the CLI")
     ap.add_argument("--no-pose-checks", action="store_true", help="skip the in-process start-pose build checks")
     ap.add_argument("--json", default=None, help="write every record here")
+    ap.add_argument("--no-resume-check", action="store_true",
+                    help="skip the in-process run with one epoch a chunk, stopped after one and resumed")
     ap.add_argument("--post", default=",".join(POST),
                     help="commands run on every finished run (comma-separated; '' for none)")
     args = ap.parse_args(argv)
+    global RESUME
+    RESUME = not args.no_resume_check
     POST[:] = [c for c in args.post.split(",") if c]
     if set(POST) - {"report", "analyse", "export"}:
         ap.error(f"--post: allowed commands are report, analyse, export (got {args.post!r})")
