@@ -544,7 +544,8 @@ def _validate_robots(c: Cell, where: str) -> None:
     m = c["robot.count"]
     if m > 1 and c["robot.physics"] != "dynamics2d":
         raise ConfigError(f"robot.count = {m} needs robot.physics = 'dynamics2d', not {c['robot.physics']!r}: the "
-                          f"velocity rule does not model robots pushing robots (docs/model.md, 'Several robots in one arena'){where}")
+                          "velocity rule does not model robots pushing robots (docs/model.md, 'Several robots in "
+                          f"one arena'){where}")
     if m > 1 and c["arena.start_pose"] == "fixed" and len(c["arena.starts"]) < m:
         raise ConfigError(f"robot.count = {m} with arena.start_pose = 'fixed' needs {m} poses in arena.starts, "
                           f"which lists {len(c['arena.starts'])}{where}; or use arena.start_pose = 'random'")
@@ -552,8 +553,8 @@ def _validate_robots(c: Cell, where: str) -> None:
         fit = robots_that_fit(c)
         if m > fit:
             raise ConfigError(f"robot.count = {m}: at most {fit} robots fit in this arena with the start "
-                              f"clearances of docs/model.md (centres more than 2R = {2 * _R:.4f} m apart, bodies 1 cm clear of "
-                              f"every obstacle; counted on a hexagonal packing){where}")
+                              f"clearances of docs/model.md (centres more than 2R = {2 * _R:.4f} m apart, bodies "
+                              f"1 cm clear of every obstacle; counted on a hexagonal packing){where}")
         most = fit // RANDOM_FIT_FRACTION
         if c["arena.start_pose"] == "random" and m > most:
             raise ConfigError(f"robot.count = {m} with arena.start_pose = 'random': at most {most} robots (1/"

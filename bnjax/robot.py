@@ -409,8 +409,9 @@ def rollout(params: Params, state: State, ticks: int, record: bool = False, bot:
 
 def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT) -> None:
     """Raise ValueError for a concrete pose that is not finite, lies outside the arena's
-    obstacles' bounding box (`arena.bounding_box`: boxes and circles), or overlaps an obstacle by more than 1 mm (a robot in contact
-    overlaps by a fraction of a millimetre; more means it was placed inside)."""
+    obstacles' bounding box (`arena.bounding_box`: boxes and circles), or overlaps an
+    obstacle by more than 1 mm (a robot in contact overlaps by a fraction of a
+    millimetre; more means it was placed inside)."""
     p = np.asarray(state.pos, np.float64) + np.asarray(state.pos_lo, np.float64)
     h = float(state.heading)
     if not (np.isfinite(p).all() and np.isfinite(h)):
