@@ -532,8 +532,9 @@ def _validate_cells(exp: Experiment) -> None:
                               f"mechanism.exclude_outputs = true needs n >= {s + 3}, so that an output can move to "
                               f"a node that is neither sensor-fed ({s} nodes) nor the other output; or set "
                               "mechanism.exclude_outputs = false")
+        # every field _validate_robots and _validate_arena read that a sweep can vary
         arena_key = (c["arena.layout"], c["arena.size"], c["arena.wall"], c["arena.central_box"],
-                     c["arena.start_pose"], c["robot.count"])
+                     c["arena.start_pose"], c["robot.count"], c["robot.physics"])
         if arena_key not in seen_arenas:
             seen_arenas.add(arena_key)
             _validate_robots(c, where)

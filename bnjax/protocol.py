@@ -70,7 +70,7 @@ class Protocol:
             raise ValueError(f"robots = {self.robots!r}: must be an integer >= 1")
         if self.robots > 1 and self.physics != "dynamics2d":
             raise ValueError(f"robots = {self.robots} needs physics = 'dynamics2d' (the velocity rule does not "
-                             f"model robots pushing robots; MODEL.md, 'Several robots'), not {self.physics!r}")
+                             f"model robots pushing robots; docs/model.md, 'Several robots in one arena'), not {self.physics!r}")
         if self.robots > 1 and self.start_pose == "fixed" and len(self.starts) != self.robots:
             raise ValueError(f"robots = {self.robots} with start_pose 'fixed' needs {self.robots} start poses "
                              f"in starts, got {len(self.starts)}")

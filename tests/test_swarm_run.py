@@ -165,6 +165,10 @@ def test_bad_robot_counts_and_poses_are_refused_naming_the_field():
     assert "at most 31 robots" in msg and "arena.starts" in msg
     msg = _err(robot={"count": 2, "physics": "rule"})
     assert "robot.count = 2 needs robot.physics = 'dynamics2d'" in msg
+    # swept: the rule cell is checked too (it shares the arena of the dynamics2d cell, and
+    # validation once checked each arena once, so the run refused it only when built)
+    msg = _err(robot={"count": 4, "physics": ["dynamics2d", "rule"]}, arena={"start_pose": "random"})
+    assert "robot.count = 4 needs robot.physics = 'dynamics2d', not 'rule'" in msg and "in the cell" in msg
     msg = _err(robot={"count": 3}, arena={"starts": [[-1.0, 1.0, 0], [1.0, 1.0, 0]]})
     assert "needs 3 poses in arena.starts, which lists 2" in msg
     msg = _err(robot={"count": 2}, arena={"starts": [[-1.0, 1.0, 0], [-1.0, 1.1, 90]]})
