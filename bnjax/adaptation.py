@@ -73,13 +73,18 @@ class Trial(NamedTuple):
     best_fitness: jax.Array  # float32[] best-so-far after this trial
 
 
-def random_pose(key, arena: Arena, bot: FootBot = FOOTBOT, tries: int = 64):
+#: Random start poses: uniform candidates drawn per robot (`random_pose_found`; the
+#: robots of one arena too, `swarm.random_poses`).
+POSE_TRIES = 64
+
+
+def random_pose(key, arena: Arena, bot: FootBot = FOOTBOT, tries: int = POSE_TRIES):
     """(x, y, heading): a uniform pose whose body clears every obstacle by 1 cm (the
     pose of `random_pose_found`, which also says whether one was found)."""
     return random_pose_found(key, arena, bot, tries)[0]
 
 
-def random_pose_found(key, arena: Arena, bot: FootBot = FOOTBOT, tries: int = 64):
+def random_pose_found(key, arena: Arena, bot: FootBot = FOOTBOT, tries: int = POSE_TRIES):
     """((x, y, heading), found bool[]): the first of `tries` uniform candidates in the
     bounding box of the obstacles (`arena.bounding_box`: boxes and circles) whose body
     clears every obstacle by 1 cm, and a uniform heading. found is False when no

@@ -217,13 +217,13 @@ def make_batch(exp: cfg.Experiment, cells: list, cell_ids: list[int], program: P
     params, life, placed = build(keys, traced, program, arena)
     if placed is not None and not bool(np.all(placed)):
         a, r = map(int, np.argwhere(~np.asarray(placed))[0])
-        cells_all = exp.cells()
-        cell = cells_all[int(rows["cell"][a])]
         if program.robots == 1:
             raise cfg.ConfigError(
                 f"arena.start_pose = 'random': replica {int(rows['replica'][a])} (n = {program.n}, bias = "
-                f"{rows['bias'][a]}) found no start pose clear of the obstacles in 64 tries: too little of the "
-                "obstacles' bounding box is free (bnjax.arena.bounding_box); give the pose in arena.start")
+                f"{rows['bias'][a]}) found no start pose clear of the obstacles in {adaptation.POSE_TRIES} "
+                "tries: too little of the obstacles' bounding box is free (bnjax.arena.bounding_box); give the "
+                "pose in arena.start")
+        cell = exp.cells()[int(rows["cell"][a])]
         raise cfg.ConfigError(
             f"arena.start_pose = 'random': robot {r} of replica {int(rows['replica'][a])} (n = {program.n}, "
             f"bias = {rows['bias'][a]}, robot.count = {program.robots}) found no start pose clear of the obstacles "

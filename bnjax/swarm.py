@@ -64,7 +64,7 @@ from bnjax.protocol import Protocol
 from bnjax.robot import Params, State
 
 #: Random start poses: candidates drawn per robot (as `adaptation.random_pose`).
-POSE_TRIES = 64
+POSE_TRIES = adaptation.POSE_TRIES
 #: The clearance (m) of a random start pose from every obstacle's surface.
 OBSTACLE_CLEARANCE = 0.01
 

@@ -330,8 +330,8 @@ def test_a_random_start_pose_not_found_is_refused():
     exp = cfg.from_dict(d)
     cells = exp.cells()
     program = grid.program_of(cells)
-    with pytest.raises(cfg.ConfigError, match=r"arena.start_pose = 'random': replica \d+ .* found no start pose "
-                                              r"clear of the obstacles in 64 tries.*arena.start"):
+    with pytest.raises(cfg.ConfigError, match=r"arena.start_pose = 'random': replica 13 \(n = 100, bias = 0.5\) "
+                                              r"found no start pose clear of the obstacles in 64 tries.*arena.start"):
         grid.make_batch(exp, cells, list(range(len(cells))), program, grid.arena_of(cells[0]))
 
 
