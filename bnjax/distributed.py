@@ -28,6 +28,7 @@ BNJAX_PROCESS_ID and BNJAX_COORDINATOR, else (``cluster=True``, the CLI's
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 
 import jax
@@ -43,7 +44,15 @@ DEFAULT_TIMEOUT_S = 60
 
 
 class DistributedError(RuntimeError):
-    """The processes of a run cannot start together or disagree."""
+    """The processes of a run cannot start together or disagree.
+
+    `failures` (from `report_status`): (process index, error type name, message) of each
+    other process that failed, so a caller can act on the kind of failure without
+    parsing the text; empty for the other errors."""
+
+    def __init__(self, message: str, failures: tuple[tuple[int, str, str], ...] = ()):
+        super().__init__(message)
+        self.failures = failures
 
 
 @dataclasses.dataclass(frozen=True)
@@ -280,16 +289,19 @@ def _exchange(name: str, value: str, timeout_s: int) -> list[str]:
     return values
 
 
-def report_status(what: str, error: str | None, timeout_s: int = DEFAULT_TIMEOUT_S) -> None:
+def report_status(what: str, error: BaseException | None, timeout_s: int = DEFAULT_TIMEOUT_S) -> None:
     """Tell the other processes whether this one managed `what` (error None) or not; a
-    process that did raises a DistributedError naming any that did not (one that did not
-    raises its own error itself). One process: nothing."""
+    process that did raises a DistributedError naming any that did not, with their error
+    types in its `failures` (one that did not raises its own error itself). One process:
+    nothing."""
     if jax.process_count() == 1:
         return
-    values = _exchange(what, "ok" if error is None else error, timeout_s)
-    failed = [(p, v) for p, v in enumerate(values) if v != "ok"]
+    mine = "ok" if error is None else json.dumps([type(error).__name__, str(error)])
+    values = _exchange(what, mine, timeout_s)
+    failed = tuple((p, *json.loads(v)) for p, v in enumerate(values) if v != "ok")
     if failed and error is None:
-        raise DistributedError("; ".join(f"process {p} could not {what} the run: {v}" for p, v in failed))
+        raise DistributedError("; ".join(f"process {p} could not {what} the run: {t}: {m}" for p, t, m in failed),
+                               failed)
 
 
 def agree(name: str, value: str, timeout_s: int = DEFAULT_TIMEOUT_S,

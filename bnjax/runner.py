@@ -111,7 +111,7 @@ class Run:
             try:
                 run = cls(exp, Path(out), None)
             except BaseException as e:
-                distributed.report_status("create", f"{type(e).__name__}: {e}")
+                distributed.report_status("create", e)
                 raise
             distributed.report_status("create", None)
             return run
@@ -131,12 +131,12 @@ class Run:
                 rundir.discard_new(out)
             if lock is not None:
                 lock.release()
-            distributed.report_status("create", f"{type(e).__name__}: {e}")
+            distributed.report_status("create", e)
             raise
         try:
             distributed.report_status("create", None)
         except distributed.DistributedError as e:
-            if "ConfigError: " in str(e):  # another process's share was refused while building
+            if any(kind == "ConfigError" for _, kind, _ in e.failures):  # a share refused while building
                 rundir.discard_new(out)
             lock.release()
             raise
