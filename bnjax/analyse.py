@@ -465,21 +465,27 @@ def select_rows(hist: dict, rows) -> list[int]:
     return sorted(set(int(r) for r in picked))
 
 
-def _check_samples(field, value, measure, n_samples, bins, what, context):
+def _check_samples(field, value, measure, n_samples, bins, what, context, **hint):
     try:
-        analysis._check_samples(measure, n_samples, bins, what, analysis.MIN_PER_BIN)
+        analysis._check_samples(measure, n_samples, bins, what, analysis.MIN_PER_BIN, **hint)
     except ValueError as e:
         raise ValueError(f"{field} = {value} ({context}): {e}") from None
 
 
-def check_history(history: int, stream: int, context: str) -> dict:
-    """Refuse a history the wheel stream of `stream` ticks cannot support (the wheel
-    measures are never skipped); returns the sample count of each family."""
-    k = history
+def check_history(history: int, trials: int, ticks: int) -> dict:
+    """Refuse a history that the wheel stream of `trials` replayed trials of `ticks` ticks
+    cannot support (the wheel measures are never skipped), naming the smallest --trials
+    that would; returns the sample count of each family."""
+    k, stream = history, trials * ticks
+    rate_need = max(2, math.ceil(analysis.MIN_PER_BIN * 4 ** (k + 1)))  # samples: stream - k
+    pi_need = max(2, math.ceil(analysis.MIN_PER_BIN * 4 ** (2 * k)))  # samples: stream - 2k + 1
+    least = -(-max(k + rate_need, 2 * k - 1 + pi_need) // ticks)
+    context = f"trials = {trials} of {ticks} ticks, a wheel stream of {stream} ticks"
+    hint = f"replay at least --trials {least}, or use a shorter --history"
     _check_samples("history", k, "entropy_rate / active_information", stream - k, 4 ** (k + 1),
-                   f"alphabet**(k+1) = 4**{k + 1}", context)
+                   f"alphabet**(k+1) = 4**{k + 1}", context, hint=hint)
     _check_samples("history", k, "predictive_information", stream - 2 * k + 1, 4 ** (2 * k),
-                   f"alphabet**(2k) = 4**{2 * k}", context)
+                   f"alphabet**(2k) = 4**{2 * k}", context, hint=hint)
     return {"samples_rate": stream - k, "samples_pi": stream - 2 * k + 1, "samples_te": stream - k,
             "samples_phi": stream - 1}
 
@@ -501,7 +507,8 @@ def resolve_internal_nodes(internal_nodes, n_min: int, stream: int, context: str
                          f"(all_bipartitions), which allows at most {MAX_INTERNAL_NODES} nodes, and the smallest "
                          f"network analysed has n = {n_min}")
     _check_samples("internal_nodes", m, "integrated_information", stream - 1, 4**m,
-                   f"alphabet**2 (whole states at t-1 and t) = {2**m}**2", context)
+                   f"alphabet**2 (whole states at t-1 and t) = {2**m}**2", context,
+                   hint="replay more --trials, or fewer --internal-nodes")
     return m, ""
 
 
@@ -709,7 +716,7 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
     t_min = min(ticks_of.values())
     stream = t_min * trials
     context = f"trials = {trials} of {t_min} ticks"
-    samples = check_history(history, stream, context)
+    samples = check_history(history, trials, t_min)
     m, phi_reason = resolve_internal_nodes(internal_nodes, min(n_of.values()), stream, context)
     if m is None and strict:
         raise ValueError(f"internal_nodes: {phi_reason}")
@@ -760,7 +767,7 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                 st0 = jax.tree.map(lambda *x: jnp.stack(x), *[s[1] for s in starts])
                 ticks = starts[0][2]
                 cols, fitness, _, _ = measure_batch(params, st0, ticks, chunk, opts, timings)
-                smp = samples or check_history(history, ticks * trials, context)
+                smp = samples or check_history(history, trials, ticks)
                 for i, r in enumerate(chunk[:real]):
                     epoch = starts[i][3]
                     stored = np.float32(hist["fitness"][r, epoch])

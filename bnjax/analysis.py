@@ -713,14 +713,15 @@ def _check_int(measure, name, value, lo):
         raise ValueError(f"{measure}: {name} = {value!r}; must be an integer >= {lo}")
 
 
-def _check_samples(measure, n_samples, bins, what, min_per_bin):
+def _check_samples(measure, n_samples, bins, what, min_per_bin,
+                   hint="use a shorter history, a coarser alphabet or a longer stream"):
     if n_samples < 2:
-        raise ValueError(f"{measure}: {n_samples} aligned samples; at least 2 are needed")
+        raise ValueError(f"{measure}: {max(n_samples, 0)} samples (the stream is too short for its history); "
+                         f"at least 2 are needed; {hint}")
     need = min_per_bin * bins
     if n_samples < need:
         raise ValueError(f"{measure}: {n_samples} samples are too few for {what} = {bins} joint states: the "
-                         f"estimate needs at least {min_per_bin:g} per joint state ({need:g} samples); use a shorter "
-                         f"history, a coarser alphabet or a longer stream")
+                         f"estimate needs at least {min_per_bin:g} per joint state ({need:g} samples); {hint}")
 
 
 def _stream(x, measure, name="x"):

@@ -218,6 +218,27 @@ def test_resume_after_a_partial_run_gives_the_same_table(run, analysed, tmp_path
         analyse_run(run, d, **{**KW, "estimator": "plugin", "derrida_samples": 50})
 
 
+def test_history_refusal_names_the_least_trials_that_would_do():
+    """History k = 2 on the wheel pair (4 symbols), 4 samples per joint state: the entropy
+    rate needs 4 * 4**3 = 256 samples (stream - 2), the predictive information 4 * 4**4 =
+    1024 (stream - 3), so a stream of 1027 ticks: 514 trials of 2 ticks, 4 trials of 300."""
+    from bnjax.analyse import check_history
+
+    assert check_history(2, 514, 2) == {"samples_rate": 1026, "samples_pi": 1025, "samples_te": 1026,
+                                        "samples_phi": 1027}
+    with pytest.raises(ValueError, match=r"^history = 2 \(trials = 513 of 2 ticks, a wheel stream of 1026 ticks\): "
+                                         r"predictive_information: 1023 samples are too few.*\(1024 samples\); "
+                                         r"replay at least --trials 514, or use a shorter --history$"):
+        check_history(2, 513, 2)
+    # a run of 2 ticks: the history is longer than the stream, so no sample at all
+    with pytest.raises(ValueError, match=r"entropy_rate / active_information: 0 samples \(the stream is too short "
+                                         r"for its history\); at least 2 are needed; replay at least --trials 514"):
+        check_history(2, 1, 2)
+    assert check_history(2, 4, 300)["samples_pi"] == 1197
+    with pytest.raises(ValueError, match="replay at least --trials 4,"):
+        check_history(2, 3, 300)
+
+
 def test_bad_input_is_refused_with_its_numbers(run, tmp_path):
     from bnjax.analyse import analyse_run
 
@@ -229,10 +250,12 @@ def test_bad_input_is_refused_with_its_numbers(run, tmp_path):
     with pytest.raises(ValueError, match="the run is not finished"):
         analyse_run(partial, tmp_path / "a", **KW)
     # history 5: the wheel pair's 4**6 joint states need 16384 samples; 300 ticks give 295
-    with pytest.raises(ValueError, match=r"history = 5 \(trials = 1 of 300 ticks\).*295 samples are too few.*"
-                                         r"4\*\*6 = 4096 joint states.*16384 samples"):
+    with pytest.raises(ValueError, match=r"history = 5 \(trials = 1 of 300 ticks, a wheel stream of 300 ticks\).*"
+                                         r"295 samples are too few.*4\*\*6 = 4096 joint states.*16384 samples.*"
+                                         r"replay at least --trials 13982, or use a shorter --history"):
         analyse_run(run, tmp_path / "b", **{**KW, "history": 5})
-    with pytest.raises(ValueError, match=r"internal_nodes = 4 .*299 samples are too few.*1024 samples"):
+    with pytest.raises(ValueError, match=r"internal_nodes = 4 .*299 samples are too few.*1024 samples\); "
+                                         r"replay more --trials, or fewer --internal-nodes"):
         analyse_run(run, tmp_path / "c", **{**KW, "internal_nodes": 4})
     with pytest.raises(ValueError, match="internal_nodes = 25: .*at most 20 nodes.*n = 30"):
         analyse_run(run, tmp_path / "c", **{**KW, "internal_nodes": 25})
