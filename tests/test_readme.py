@@ -26,6 +26,57 @@ def test_readme_custom_mechanism_block_runs():
     np.testing.assert_array_equal(np.sort(np.asarray(b.params.coupling), 1), np.sort(np.asarray(b.life.best["coupling"]), 1))
 
 
+def _python_block(path: Path, heading: str) -> str:
+    text = path.read_text()
+    return re.search(r"```python\n(.*?)```", text[text.index(heading):], re.S).group(1)
+
+
+def test_readme_library_block_runs():
+    """The README's "Library use" block as written, at 20 ticks and 8 robots: one trial,
+    a vmapped batch, the user's own scan of `tick`, and `per_device`, whose numbers equal
+    the plain vmapped trial's on the same inputs."""
+    import jax
+
+    code = _python_block(ROOT / "README.md", "## Library use")
+    small = code.replace("ticks=1200", "ticks=20").replace("length=1200", "length=20").replace(", 512)", ", 8)")
+    assert small.count("20") >= 3 and "512)" not in small.replace("shard(batch, 512)", "")
+    small = small.replace("shard(batch, 512)", "shard(batch, 8)").replace("shard(states, 512)", "shard(states, 8)")
+    ns = {}
+    exec(compile(small, "README.md", "exec"), ns)
+    assert ns["traj"].bits.shape == (20, 24)
+    assert ns["fitness"].shape == (8,) and ns["mean_f"].shape == (20,)
+    assert bool(((ns["fitness"] >= 0) & (ns["fitness"] <= 1)).all())
+    again, f_plain = ns["trial"](ns["batch"], ns["states"])
+    _, f_dev = ns["trial_all"](ns["batch"], ns["states"])
+    np.testing.assert_array_equal(np.asarray(f_dev)[:8], np.asarray(f_plain))
+    assert jax.tree.structure(again) == jax.tree.structure(ns["states"])
+
+
+def test_analysis_sketch_runs():
+    """docs/analysis.md's "sketch of use in a study" runs on a recorded trial, given the
+    names it assumes (params, state, traj, key), and its measures are in range."""
+    import jax
+    import jax.numpy as jnp
+
+    import bnjax
+    from bnjax import analysis
+
+    net = bnjax.random_network(jax.random.key(0), n=30, bias=0.5)
+    params = bnjax.make_params(net, bnjax.paper_arena(), coupling=jnp.arange(24), noise=0.01)
+    state = bnjax.init_state(jax.random.key(1), n=30)
+    end, _, traj = bnjax.rollout(params, state, ticks=400, record=True)
+    ns = {"analysis": analysis, "jnp": jnp, "params": params, "state": state, "traj": traj,
+          "key": jax.random.key(2)}
+    exec(compile(_python_block(ROOT / "docs" / "analysis.md", "## A sketch of use in a study"), "analysis.md",
+                 "exec"), ns)
+    np.testing.assert_array_equal(np.asarray(ns["rep"].wheels), np.asarray(traj.wheels))  # the replay is exact
+    np.testing.assert_array_equal(np.asarray(ns["rep"].nodes[-1]), np.asarray(end.nodes))
+    for name in ("te_sw", "te_ws"):
+        te = ns[name]
+        assert np.isfinite(float(te.value)) and te.samples == 399
+    assert 0 < float(ns["lam_free"]) < 3 and 0 <= float(ns["lam_run"]) <= 3  # K = 3 inputs per node
+
+
 def test_evosax_example_runs_with_the_same_budget():
     pytest.importorskip("evosax")
     sys.path.insert(0, str(ROOT / "examples"))
