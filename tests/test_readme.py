@@ -77,6 +77,26 @@ def test_analysis_sketch_runs():
     assert 0 < float(ns["lam_free"]) < 3 and 0 <= float(ns["lam_run"]) <= 3  # K = 3 inputs per node
 
 
+def test_readme_toml_blocks_are_valid_configs():
+    """Each ```toml block of the README, on the paper preset, is a config the loader
+    accepts, with the cells and programs its text says: robot counts 1, 2, 4, 8 (static,
+    one program each); 5 biases x 2 k x 3 noises x 2 mechanisms = 60 cells in 2 x 2
+    programs (k and the mechanism are static, bias and noise traced)."""
+    import tomllib
+
+    from bnjax.config import from_dict
+
+    blocks = re.findall(r"```toml\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
+    assert len(blocks) == 2
+    shapes = []
+    for b in blocks:
+        d = tomllib.loads(b)
+        d.setdefault("experiment", {})["preset"] = "paper"
+        exp = from_dict(d, "README.md")
+        shapes.append((len(exp.cells()), len(exp.programs())))
+    assert shapes == [(4, 4), (60, 4)]
+
+
 def test_evosax_example_runs_with_the_same_budget():
     pytest.importorskip("evosax")
     sys.path.insert(0, str(ROOT / "examples"))
