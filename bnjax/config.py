@@ -652,8 +652,8 @@ def _validate_arena(c: Cell, where: str) -> None:
         lo, hi = _bounds(boxes, circles)
         import numpy as np
 
-        pts = np.random.default_rng(0).uniform(lo, hi, (4096, 2))
-        free = sum(free_clearance(px, py, boxes, circles)[0] > _R + 0.01 for px, py in pts[:512])
+        pts = np.random.default_rng(0).uniform(lo, hi, (512, 2))  # the first 512 of the 4096 it once drew
+        free = sum(free_clearance(px, py, boxes, circles)[0] > _R + 0.01 for px, py in pts)
         if free < 8:
             raise ConfigError(f"arena.start_pose = 'random': under 2% of the arena's bounding square is free for "
                               f"the robot ({free} of 512 sampled points); random_pose would fail{where}")
