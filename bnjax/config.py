@@ -510,7 +510,8 @@ def _validate_cells(exp: Experiment) -> None:
             raise ConfigError(f"network.k = {k} with network.n = {n}{where}: a node's k inputs are distinct "
                               f"nodes{'' if c['network.self_loops'] else ' other than itself'}")
         if c["mechanism.q_min"] > c["mechanism.q_max"]:
-            raise ConfigError(f"mechanism.q_min = {c['mechanism.q_min']} > mechanism.q_max = {c['mechanism.q_max']}")
+            raise ConfigError(f"mechanism.q_min = {c['mechanism.q_min']} > mechanism.q_max = {c['mechanism.q_max']}"
+                              f"{where}: q_min must be <= q_max")
         s = FOOTBOT.num_sensors
         mech = c["mechanism.name"]
         needs_inputs = mech in ("inputs", "inputs_outputs")
@@ -655,7 +656,7 @@ def _validate_arena(c: Cell, where: str) -> None:
         pts = np.random.default_rng(0).uniform(lo, hi, (512, 2))  # the first 512 of the 4096 it once drew
         free = sum(free_clearance(px, py, boxes, circles)[0] > _R + 0.01 for px, py in pts)
         if free < 8:
-            raise ConfigError(f"arena.start_pose = 'random': under 2% of the arena's bounding square is free for "
+            raise ConfigError(f"arena.start_pose = 'random': under 2% of the obstacles' bounding box is free for "
                               f"the robot ({free} of 512 sampled points); random_pose would fail{where}")
 
 

@@ -115,10 +115,45 @@ def test_presets_match_model():
     ("arena.start", [0.0, 0.0, 0.0], r"overlaps box 4 \[0.0, 0.0, 1.0, 1.0\]"),
     ("network.k", 6, r"network.k = 6: must lie in \[1, 5\]"),
     ("arena.layout", "maze", r"arena.layout = 'maze': allowed values are \['paper', 'walls', 'none'\]"),
+    ("experiment.seed", 2**31, r"experiment.seed = 2147483648: must lie in \[0, 2147483647\]"),
+    ("experiment.replicas", [1, 1], r"experiment.replicas = \[1, 1\]: a count or a list of distinct indices >= 0"),
+    ("experiment.replicas", [0, -1], r"experiment.replicas = \[0, -1\]: a count or a list of distinct indices"),
+    ("experiment.replicas", [], r"experiment.replicas = \[\]: a count or a list of distinct indices"),
+    ("arena.boxes", [[0.0, 0.5, float("inf"), 0.1]],
+     r"arena.boxes\[0\] = \[0.0, 0.5, inf, 0.1\]: must be \[cx, cy, size_x, size_y\], 4 finite numbers \(m\)"),
+    ("arena.boxes", [[0.0, 0.5, 0.1]], r"arena.boxes\[0\] = \[0.0, 0.5, 0.1\]: must be \[cx, cy, size_x, size_y\]"),
+    ("arena.cylinders", [[0.0, 0.5, "r"]], r"arena.cylinders\[0\] = \[0.0, 0.5, 'r'\]: must be \[cx, cy, radius\], 3 fin"),
 ])
 def test_bad_values(path, value, message):
     with pytest.raises(cfg.ConfigError, match=message):
         cfg.from_dict(_with(path, value))
+
+
+@pytest.mark.parametrize("tables,message", [
+    ({"network": {"n": 4, "k": 5, "bias": [0.21]}},
+     r"network.k = 5 with network.n = 4: a node's k inputs are distinct nodes other than itself"),
+    ({"mechanism": {"q_min": 5, "q_max": 3}}, r"mechanism.q_min = 5 > mechanism.q_max = 3: q_min must be <= q_max"),
+    ({"arena": {"wall": 1.5}}, r"arena.wall = 1.5: must be smaller than half of arena.size = 3.0"),
+    ({"arena": {"central_box": 2.6}}, r"arena.central_box = 2.6: leaves no room for a robot inside the walls"),
+    ({"arena": {"layout": "none"}}, r"arena: no obstacles at all \(layout 'none' and no boxes or cylinders\)"),
+    # a 2 m box filling the bounding box but for a 1 cm box 2 cm beyond it: no room for the robot
+    ({"arena": {"layout": "none", "boxes": [[0.0, 0.0, 2.0, 2.0], [1.02, 0.0, 0.01, 0.01]], "start_pose": "random"}},
+     r"arena.start_pose = 'random': under 2% of the obstacles' bounding box is free for the robot \(0 of 512"),
+    ({"experiment": {}}, r"experiment.preset is required; allowed values are \['authors', 'paper'\]"),
+    ({"protocol": 5}, r"^config: \[protocol\] must be a table$"),
+])
+def test_bad_combinations(tables, message):
+    """Refusals of several fields together, or of a table's shape, name what is wrong."""
+    with pytest.raises(cfg.ConfigError, match=message):
+        cfg.from_dict({**copy.deepcopy(GOOD), **tables})
+
+
+def test_a_config_is_a_table_and_load_may_override_the_replicas(tmp_path):
+    with pytest.raises(cfg.ConfigError, match=r"^config: a config is a TOML document of tables$"):
+        cfg.from_dict([1])
+    f = tmp_path / "c.toml"
+    f.write_text('[experiment]\npreset = "paper"\nreplicas = 7\n')
+    assert cfg.load(f).replicas == 7 and cfg.load(f, replicas=3).replicas == 3
 
 
 def test_identity_coupling_needs_room_for_outputs():
