@@ -268,3 +268,48 @@ def test_custom_mechanism_through_run_grid():
     best = np.sort(np.asarray(b.life.best["coupling"]), axis=1)
     np.testing.assert_array_equal(c0, best)  # swaps keep the set of fed nodes
     assert set(np.asarray(g.table()["q"])[:, 1:].ravel().tolist()) == {2}
+
+
+def test_every_builtin_mechanism_runs_from_its_config_fields():
+    """The config's [mechanism] fields reach each built-in mechanism (`program_of` ->
+    `from_fields`), and a short grid of all five proposes within each one's range: q
+    rewirings for inputs, structure and functions (q_min..q_max = 2..4), one or two
+    outputs moved, and both for inputs_outputs; the first trial proposes nothing. The
+    genomes stay valid: outputs distinct and off the sensor-fed nodes, inputs without
+    self-loops, tables of 2**k bits."""
+    from bnjax import mechanisms as mech
+
+    names = ["inputs", "outputs", "inputs_outputs", "structure", "functions"]
+    e = exp_of(network__n=30, network__bias=0.5, sensing__encoding="direct", experiment__replicas=2,
+               protocol__trials=6, protocol__ticks=10, mechanism__name=names, mechanism__q_min=2,
+               mechanism__q_max=4, mechanism__p_outputs=0.7)
+    g = grid.run_grid(e)
+    want = {"inputs": mech.Inputs("distinct_uncoupled", 2, 4, True),
+            "outputs": mech.Outputs(True),
+            "inputs_outputs": mech.InputsOutputs("distinct_uncoupled", 2, 4, True, 0.7),
+            "structure": mech.Structure(2, 4, False),
+            "functions": mech.Functions(2, 4)}
+    genome = {"inputs": {"coupling"}, "outputs": {"outputs"}, "inputs_outputs": {"coupling", "outputs"},
+              "structure": {"inputs"}, "functions": {"tables"}}
+    q_range = {"inputs": (2, 4), "outputs": (1, 2), "inputs_outputs": (2, 6), "structure": (2, 4), "functions": (2, 4)}
+    t = g.table()
+    assert [b.program.protocol.mechanism for b in g.batches] == [want[m] for m in names]
+    for b, m in zip(g.batches, names):
+        best = {k: np.asarray(v) for k, v in b.life.best.items()}
+        assert set(best) == genome[m], m
+        q = t["q"][t["mechanism.name"] == m]
+        lo, hi = q_range[m]
+        assert (q[:, 0] == 0).all() and lo <= q[:, 1:].min() and q[:, 1:].max() <= hi, (m, q)
+        coupling = best.get("coupling", np.asarray(b.params.coupling))
+        if "outputs" in best:
+            o = best["outputs"]
+            assert (o[:, 0] != o[:, 1]).all(), m
+            assert not any(set(o[r].tolist()) & set(coupling[r].tolist()) for r in range(len(o))), m
+        if m == "structure":
+            inputs = best["inputs"]
+            assert ((0 <= inputs) & (inputs < 30)).all() and not (inputs == np.arange(30)[None, :, None]).any()
+        if m == "functions":
+            assert ((0 <= best["tables"]) & (best["tables"] < 2**8)).all()
+    # inputs_outputs: with p_outputs 0.7, some of its 10 proposals move outputs too (q above q_max)
+    q = t["q"][t["mechanism.name"] == "inputs_outputs"][:, 1:]
+    assert (q > 4).any()
