@@ -216,6 +216,16 @@ def test_annealing_probability_is_the_formula():
     assert float(a.probability(0.0, -math.inf, 0.1, 0)) == 1.0  # against -inf: always
 
 
+def test_strict_rules_have_probability_zero_or_one_and_accept_by_it():
+    """greater: accept only a strictly better trial; greater_equal: a tie too. Their
+    probability is 0 or 1 and `accept` takes no key."""
+    for rule, tie in (("greater", 0.0), ("greater_equal", 1.0)):
+        a = Acceptance(rule)
+        assert [float(a.probability(f, 0.5, 0.1, 0)) for f in (0.4, 0.5, 0.6)] == [0.0, tie, 1.0]
+        assert [bool(a.accept(None, f, 0.5, 0.1, 0)) for f in (0.4, 0.5, 0.6)] == [False, bool(tie), True]
+        assert not a.needs_key and float(a.probability(0.0, -math.inf, 0.1, 0)) == 1.0
+
+
 def test_annealing_acceptance_frequency():
     """Accepting f = 0.3 against best 0.4 at T = 0.1 happens with probability e^-1: the
     count over 4000 keys lies in the binomial 99.9% interval."""

@@ -111,3 +111,74 @@ def test_x64_is_refused():
             grid.GridRun(exp)
     finally:
         jax.config.update("jax_enable_x64", False)
+
+
+GOOD_INPUTS = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]
+
+
+@pytest.mark.parametrize("inputs,tables,message", [
+    ([1, 2, 3, 0], np.zeros((4, 8), int), r"inputs must be a 2-D array \[n, k\], got shape \(4,\)"),
+    (np.zeros((4, 6), int), np.zeros((4, 64), int), r"inputs has k = 6 columns; allowed: 1 <= k <= 5"),
+    (np.zeros((4, 0), int), np.zeros((4, 1), int), r"inputs has k = 0 columns"),
+    (np.asarray(GOOD_INPUTS, float), np.zeros((4, 8), int), r"inputs must be integers, got dtype float64"),
+    (GOOD_INPUTS, np.full((4, 8), 2), r"tables entries must be 0 or 1"),
+])
+def test_bad_network_arrays(inputs, tables, message):
+    with pytest.raises(ValueError, match=message):
+        bn.BooleanNetwork.from_arrays(inputs, tables)
+
+
+@pytest.mark.parametrize("kw,message", [
+    ({"n": 3}, r"n = 3: the network size must be an integer >= 4"),
+    ({"n": 40.0}, r"n = 40.0: the network size must be an integer"),
+    ({"k": 0}, r"k = 0: inputs per node must be an integer in \[1, 5\]"),
+    ({"k": True}, r"k = True: inputs per node"),
+    ({"n": 4, "k": 4}, r"k = 4 is larger than n - 1 = 3: inputs are distinct and exclude the node itself"),
+    ({"n": 4, "k": 5, "self_loops": True}, r"k = 5 is larger than n = 4: inputs are distinct$"),
+    ({"bias": [0.5, 0.5]}, r"bias = array\(\[0.5, 0.5\]\): must be a scalar number in \[0, 1\]"),
+    ({"output_bias": "half"}, r"output_bias = array\('half'.*must be a scalar number"),
+])
+def test_bad_generation_arguments(kw, message):
+    args = {"n": 40, "bias": 0.5, **kw}
+    with pytest.raises(ValueError, match=message):
+        bn.random_network(jax.random.key(0), args.pop("n"), args.pop("bias"), **args)
+
+
+def test_bad_params_and_pose_values_name_the_argument():
+    with pytest.raises(ValueError, match=r"noise = \[0.1, 0.2\]: must be a scalar number in \[0.0, 1.0\]"):
+        params(noise=[0.1, 0.2])
+    with pytest.raises(ValueError, match=r"noise_stream = 'mersenne': must be one of threefry, "):
+        params(noise_stream="mersenne")
+    with pytest.raises(ValueError, match=r"pose = \(-1.25, 0.0, inf\): x, y and heading must be finite"):
+        robot.check_pose(robot.init_state(jax.random.key(1), 40, (-1.25, 0.0, math.inf)), ARENA)
+
+
+@pytest.mark.parametrize("kw,message", [
+    ({"initial_coupling": "sorted"}, r"initial_coupling = 'sorted': allowed values are \["),
+    ({"start_pose": "centre"}, r"start_pose = 'centre': allowed values are \['fixed', 'random'\]"),
+    ({"physics": "bullet"}, r"physics = 'bullet': allowed values are \['rule', 'dynamics2d'\]"),
+    ({"trials": 0}, r"trials = 0: must be an integer >= 1"),
+    ({"ticks": 2.5}, r"ticks = 2.5: must be an integer >= 1"),
+    ({"robots": 0}, r"robots = 0: must be an integer >= 1"),
+    ({"robots": 2}, r"robots = 2 needs physics = 'dynamics2d' .*not 'rule'"),
+    ({"robots": 2, "physics": "dynamics2d"}, r"robots = 2 with start_pose 'fixed' needs 2 start poses in starts, got 0"),
+])
+def test_bad_protocols(kw, message):
+    from bnjax.protocol import Protocol
+
+    with pytest.raises(ValueError, match=message):
+        Protocol(**kw)
+
+
+def test_bad_acceptance_and_mechanism_names():
+    from bnjax.acceptance import Acceptance, schedule
+    from bnjax.mechanisms import from_fields
+
+    with pytest.raises(ValueError, match=r"protocol.acceptance = 'best': allowed values are \['greater', 'greater_equal', 'anneal'\]"):
+        Acceptance("best")
+    with pytest.raises(ValueError, match=r"protocol.schedule = 'step': allowed values are \['constant', "):
+        Acceptance("anneal", "step")
+    with pytest.raises(ValueError, match=r"protocol.schedule = 'step': allowed values are"):
+        schedule("step", 0.1, 10, 0.5)
+    with pytest.raises(ValueError, match=r"mechanism.name = 'dreams': allowed values are \['inputs', 'outputs'"):
+        from_fields("dreams")
