@@ -118,6 +118,31 @@ def test_rendezvous_refuses_disagreeing_process_counts():
     assert "started with 3 processes" in out[1]
 
 
+def test_rendezvous_refuses_a_duplicated_process_id():
+    """Two processes started with id 1 (of 3): both, and process 0, stop naming the id,
+    within the timeout, instead of process 2's absence showing up later."""
+    port, out = free_port(), []
+
+    def one(pid):
+        try:
+            rendezvous(f"127.0.0.1:{port}", 3, pid, 5.0)
+            out.append((pid, None))
+        except DistributedError as e:
+            out.append((pid, str(e)))
+
+    threads = [threading.Thread(target=one, args=(pid,)) for pid in (0, 1, 1)]
+    t0 = time.monotonic()
+    for t in threads:
+        t.start()
+        time.sleep(0.05)
+    for t in threads:
+        t.join(30)
+    assert time.monotonic() - t0 < 10
+    assert sorted(pid for pid, _ in out) == [0, 1, 1]
+    for pid, err in out:
+        assert err is not None and "two processes were started with process id 1" in err, (pid, err)
+
+
 def test_rendezvous_without_a_coordinator_is_an_error_not_a_hang():
     t0 = time.monotonic()
     out = _meet(free_port(), 2, [1], timeout=1.0)

@@ -221,6 +221,24 @@ def test_resume_without_checkpoints_or_fingerprint(done, tmp_path):
     assert r.returncode == 2 and "metadata.json has no fingerprint" in r.stderr
 
 
+def test_what_is_not_a_run_or_has_nothing_yet_is_named(done, tmp_path):
+    """A file, a directory without config.toml, and a run killed before its first chunk
+    (no history.npz, no checkpoint) are each refused by name; nothing is read from them."""
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(rundir.RunDirError, match=r"/file is not a directory$"):
+        rundir.read_experiment(tmp_path / "file")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(rundir.RunDirError, match=r"/empty is not a bnjax run directory \(no config.toml\)$"):
+        rundir.load(tmp_path / "empty")
+    early = tmp_path / "early"
+    shutil.copytree(done, early, ignore=shutil.ignore_patterns("checkpoints", "history.npz"))
+    meta = json.loads((early / "metadata.json").read_text())
+    (early / "metadata.json").write_text(json.dumps({**meta, "status": "running", "epochs_done": 0}))
+    with pytest.raises(rundir.RunDirError, match=r"has not finished its first chunk yet \(no checkpoint\); "
+                                                 r"nothing to report"):
+        rundir.load(early)
+
+
 def test_checkpoint_of_another_config_is_refused(done, tmp_path):
     other = tmp_path / "other"
     assert bnjax("run", str(_config(tmp_path, bias="0.21", name="o.toml")), "--out", str(other),
