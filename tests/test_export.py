@@ -461,6 +461,52 @@ def test_python_side_validation():
         export.lua_controller(net, np.arange(24), ticks=0)
     with pytest.raises(ValueError, match="mode = 'evolve'"):
         export.lua_controller(net, np.arange(24), mode="evolve")
+    with pytest.raises(ValueError, match=r"network.inputs must be \[n, 3\] \(one unbatched network\), got \(30, 2\)"):
+        export.lua_controller(bn.random_network(jax.random.key(1), 30, 0.5, k=2), np.arange(24))
+
+
+@pytest.mark.parametrize("kw,message", [
+    ({"saturation": math.nan}, r"^saturation = nan: must be a finite number$"),
+    ({"threshold": "0.1"}, r"^threshold = '0.1': must be a finite number$"),
+    ({"wheel_speed": 0.0}, r"^wheel_speed = 0.0: must be positive \(m/s\)$"),
+    ({"mode": "adapt", "q_min": 3, "q_max": 2}, r"^q_min, q_max = 3, 2: need integers 0 <= q_min <= q_max$"),
+    ({"mode": "adapt", "q_max": 25}, r"^q_max = 25: distinct_uncoupled moves at most 24 sensors$"),
+    ({"best_fitness": math.nan}, r"^best_fitness = nan: must be a number \(-inf allowed\)$"),
+    ({"coupling": np.arange(24.0)}, r"^coupling must be 24 integer node indices, got shape \(24,\) dtype float64$"),
+])
+def test_controller_arguments_that_cannot_be_exported_are_named(kw, message):
+    net = bn.random_network(jax.random.key(1), 100, 0.5)
+    coupling = kw.pop("coupling", np.arange(24))
+    with pytest.raises(ValueError, match=message):
+        export.lua_controller(net, coupling, **kw)
+
+
+@pytest.mark.parametrize("kw,message", [
+    ({"pose": (0.0, math.nan, 0.0)}, r"pose = \(0.0, nan, 0.0\): must be \(x, y, heading\) finite numbers"),
+    ({"noise": 1.5}, r"noise = 1.5: the noise level must lie in \[0, 1\]"),
+    ({"random_seed": -1}, r"random_seed = -1: must be an integer in \[0, 2\^32\)"),
+    ({"random_seed": 2**32}, r"random_seed = 4294967296: must be an integer"),
+    ({"arena_size": (3, 0, 1)}, r"arena_size = \(3.0, 0.0, 1.0\): must be three positive lengths \(m\)"),
+])
+def test_experiment_arguments_that_cannot_be_exported_are_named(kw, message):
+    with pytest.raises(ValueError, match=message):
+        export.argos_experiment(ARENA, trials=1, ticks=10, **kw)
+
+
+def test_a_log_that_is_not_bnjax_s_is_refused_naming_the_line(tmp_path):
+    header = ("step,x,y,heading,wl,wr,f,cl,cr,event,trial,trial_fitness,best_fitness,q,coupling,"
+              + ",".join(f"r{i}" for i in range(24)) + "," + ",".join(f"b{i}" for i in range(24)))
+    cases = {"foreign": ("step,x\n", r"not a bnjax ARGoS log \(first line 'step,x'\)"),
+             "version": (f"# bnjax-argos-log {export.LOG_VERSION + 1}\n# mode=fixed\n{header}\n",
+                         rf"log version {export.LOG_VERSION + 1}; this bnjax reads version {export.LOG_VERSION}"),
+             "columns": (f"# bnjax-argos-log {export.LOG_VERSION}\n# mode=fixed\nstep,x,y\n",
+                         r"header lacks columns \['heading', 'wl'"),
+             "short": (f"# bnjax-argos-log {export.LOG_VERSION}\n# mode=fixed\n{header}\n1,2,3\n",
+                       r"short.log, line 4: 3 fields, expected 63")}
+    for name, (text, message) in cases.items():
+        (tmp_path / f"{name}.log").write_text(text)
+        with pytest.raises(ValueError, match=message):
+            export.read_log(tmp_path / f"{name}.log")
 
 
 def test_adapt_settings_from_a_protocol():
