@@ -720,3 +720,51 @@ def test_symbols():
     h = np.asarray(an.symbols(big))
     assert (h >= 0).all() and len(set(h.tolist())) == 200 and (h[200:] == h[:50]).all()
     assert an.observed_alphabet(big) == 200
+
+
+def test_random_bipartitions_are_uniform_in_size_and_nodes():
+    """Part A's size is uniform in 1..m-1 (chi-square over 4000 draws, m = 5) and, given
+    its size s, each node is in A with probability s/m, so over all rows with probability
+    1/2 (binomial test per node); every row has both parts."""
+    m, count = 5, 4000
+    p = np.asarray(an.random_bipartitions(jax.random.key(3), m, count))
+    assert p.shape == (count, m) and p.dtype == bool
+    sizes = p.sum(1)
+    assert sizes.min() >= 1 and sizes.max() <= m - 1
+    assert stats.chisquare(np.bincount(sizes, minlength=m)[1:]).pvalue > ALPHA
+    for node in range(m):
+        assert stats.binomtest(int(p[:, node].sum()), count, 0.5).pvalue > ALPHA, node
+    for s in range(1, m):  # given the size: a uniform subset, node by node s/m
+        rows = p[sizes == s]
+        for node in range(m):
+            assert stats.binomtest(int(rows[:, node].sum()), len(rows), s / m).pvalue > ALPHA, (s, node)
+
+
+@pytest.mark.parametrize("call,message", [
+    (lambda net, k, x: an.derrida(net, k, ds=(2, 1)), r"ds = \(2, 1\): distances must be a non-empty, strictly incr"),
+    (lambda net, k, x: an.derrida(net, k, ds=()), r"ds = \(\): distances must be a non-empty"),
+    (lambda net, k, x: an.derrida(net, k, fit=20), r"fit = 20: must lie in \[1, len\(ds\) = 10\]"),
+    (lambda net, k, x: an.derrida(net, k, samples=1), r"samples = 1: at least 2 pairs per distance"),
+    (lambda net, k, x: an.attractors_from(net, jnp.zeros((3, 19), jnp.uint8)), r"x0 has shape \(3, 19\): must be \[M, n = 20\]"),
+    (lambda net, k, x: an.closed_loop_sensitivity(net, jnp.arange(24), None, "all"),
+     r"free_states = 'all': allowed: 'visited', 'uniform'"),
+    (lambda net, k, x: an.pack_bits(jnp.zeros((5, 31), jnp.uint8)), r"pack_bits: 31 bits do not fit .*use hash_bits"),
+    (lambda net, k, x: an.all_bipartitions(1), r"m = 1: .*allowed 2 <= m <= 20"),
+    (lambda net, k, x: an.all_bipartitions(21), r"m = 21: .*allowed 2 <= m <= 20"),
+    (lambda net, k, x: an.random_bipartitions(k, 1, 3), r"m = 1: a bipartition needs at least 2 nodes"),
+    (lambda net, k, x: an.entropy_rate(x, 4, surrogates=-1), r"entropy_rate: surrogates = -1; must be an integer >= 0"),
+    (lambda net, k, x: an.entropy_rate(x, 4, min_per_bin=0), r"entropy_rate: min_per_bin = 0; must be > 0"),
+    (lambda net, k, x: an.entropy_rate(x, 4, k=-1), r"entropy_rate: k = -1; must be an integer >= 0"),
+    (lambda net, k, x: an.entropy_rate(jnp.zeros((10, 2), jnp.int32), 4),
+     r"entropy_rate: x has shape \(10, 2\); must be a 1-D symbol stream"),
+    (lambda net, k, x: an.transfer_entropy(x, x[:50], 4, 4),
+     r"transfer_entropy: source has shape \(100,\) and target \(50,\); they must be equal"),
+    (lambda net, k, x: an.integrated_information(jnp.zeros((100, 1), jnp.uint8), an.all_bipartitions(2)),
+     r"integrated_information: nodes has shape \(100, 1\); must be \[T, m\] with m >= 2 nodes"),
+    (lambda net, k, x: an.integrated_information(jnp.zeros((100, 3), jnp.uint8), an.all_bipartitions(2)),
+     r"integrated_information: partitions has shape \(1, 2\); must be \[P, m = 3\]"),
+])
+def test_bad_measure_arguments_are_named(call, message):
+    net = bn.random_network(jax.random.key(1), 20, 0.5)
+    with pytest.raises(ValueError, match=message):
+        call(net, jax.random.key(0), jnp.zeros(100, jnp.int32))
