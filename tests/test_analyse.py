@@ -292,3 +292,24 @@ def test_cli_analyse(run, tmp_path, monkeypatch, capsys):
     r = subprocess.run([sys.executable, "-m", "bnjax.cli", "analyse", str(run), "--rows", "best:100,0.5,direct"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--rows" in r.stderr and "no such cell" in r.stderr
+
+
+def test_surrogates_add_p_values_and_leave_the_measures(run, analysed, tmp_path):
+    """With --surrogates S every measure of WITH_P gets a `_p` column, (1 + #surrogates
+    >= value) / (1 + S): a multiple of 1/(S + 1) in [1/(S + 1), 1], NaN only where the
+    measure itself was refused. The measures are the same numbers as without surrogates."""
+    from bnjax.analyse import WITH_P, analyse_run
+
+    s = 3
+    analyse_run(run, tmp_path / "s", **{**KW, "surrogates": s})
+    with_p, plain = _table(tmp_path / "s" / "analysis.csv"), _table(analysed[0] / "analysis.csv")
+    assert len(with_p) == len(plain) == 4
+    for a, b in zip(with_p, plain):
+        for name in WITH_P:
+            assert a[name] == b[name], name
+            p = float(a[f"{name}_p"])
+            if math.isnan(float(a[name])):
+                assert math.isnan(p), name
+            else:
+                assert 1 / (s + 1) <= p <= 1 and (p * (s + 1)) == pytest.approx(round(p * (s + 1)), abs=1e-5), (name, p)
+        assert not any(k.endswith("_p") for k in b)
