@@ -269,6 +269,25 @@ def test_epoch_by_hand_equals_scan():
     np.testing.assert_array_equal(np.stack([r.fitness for r in rows]), np.asarray(hist.fitness))
 
 
+def test_live_batch_is_each_robot_s_own_life():
+    """`live_batch` over three robots (their own keys, one network) gives each robot the
+    life `live` gives it alone, bit for bit: a robot's numbers never depend on its batch."""
+    p = protocol(protocol__ticks=60)
+    lives, params = [], []
+    for k in (3, 4, 5):
+        life, c0 = ad.init_life(jax.random.key(k), NET, ARENA, p)
+        lives.append(life)
+        params.append(robot.make_params(NET, ARENA, c0))
+    stack = lambda xs: jax.tree.map(lambda *x: jnp.stack(x), *xs)  # noqa: E731
+    assert len({tuple(np.asarray(pr.coupling).tolist()) for pr in params}) == 3  # three different robots
+    end, hist = ad.live_batch(stack(params), stack(lives), p, 4)
+    one = jax.jit(lambda pr, lf: ad.live(pr, lf, p, 4))
+    for i in range(3):
+        alone = one(params[i], lives[i])
+        for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves((end, hist))):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[i])
+
+
 def test_life_equals_plain_python_protocol_loop():
     """A whole authors-preset life (retest, strict acceptance, initial best 0) against a
     plain Python loop that implements the protocol from MODEL.md's table with `rollout`

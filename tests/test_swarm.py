@@ -159,6 +159,20 @@ def test_fast_path_equals_recorded_loop():
     assert int(a[2][0]) == int(a[3].contacts.sum())
 
 
+def test_a_scan_of_the_public_tick_is_the_recorded_trial():
+    """`swarm.tick`, scanned by the user, gives the recorded rollout's ticks bit for bit
+    (the README's per-tick access); `rollout` refuses a bad tick count by name."""
+    nets, coups = _nets(3, 2)
+    p, s = _params(nets, coups, noise=0.01), _state(POSES[:3], 4)
+    end, _, _, rec = swarm.rollout(p, s, 50, record=True)
+    mine_end, mine = jax.jit(lambda p, s: jax.lax.scan(lambda st, _: swarm.tick(p, st), s, None, length=50))(p, s)
+    for x, y in zip(jax.tree.leaves((end, rec)), jax.tree.leaves((mine_end, mine))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match=rf"ticks = {bad!r}: must be an integer >= 1"):
+            swarm.rollout(p, s, bad)
+
+
 def _world(poses):
     return swarm.init_state(jnp.zeros((len(poses), 2), jnp.uint32), 100, poses, ARENA).world
 

@@ -181,6 +181,25 @@ def test_bad_robot_counts_and_poses_are_refused_naming_the_field():
     assert "robot.physics = 'box2d': allowed values are ['rule', 'dynamics2d']" in _err(robot={"physics": "box2d"})
 
 
+def test_a_robot_that_finds_no_random_pose_is_refused_naming_it():
+    """A 2.4 m box inside the walls leaves a ring 0.25 m wide: 49 robots fit, so two pass
+    the 1/8 rule, but a candidate lands in the ring's 6 cm band of free centres only
+    about 7% of the time. Robot 1 of replica 17 misses all 64 of its tries; the build
+    refuses, naming the robot and replica, and the 17 replicas before it build."""
+    d = {"experiment": {"preset": "paper", "replicas": 40}, "protocol": {"trials": 1, "ticks": 1},
+         "robot": {"count": 2, "physics": "dynamics2d"},
+         "arena": {"layout": "walls", "start_pose": "random", "boxes": [[0.0, 0.0, 2.4, 2.4]]}}
+    exp = cfg.from_dict(d)
+    assert cfg.robots_that_fit(exp.cells()[0]) == 49
+    with pytest.raises(cfg.ConfigError, match=r"^arena.start_pose = 'random': robot 1 of replica 17 \(n = 100, bias = "
+                                              r"0.5, robot.count = 2\) found no start pose clear of the obstacles and "
+                                              r"of the robots placed before it in 64 tries; use fewer robots \(this "
+                                              r"arena fits 49\) or list the poses in arena.starts$"):
+        grid.GridRun(exp)
+    g = grid.GridRun(exp.replace(replicas=list(range(17))))
+    assert g.batches[0].total == 17
+
+
 def test_listed_poses_run_in_order():
     exp = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 1}, "robot": {"physics": "dynamics2d",
                          "count": 2}, "arena": {"starts": [[-1.0, 1.0, 0], [1.0, -1.0, 90], [0.0, 1.2, 0]]},
