@@ -151,6 +151,8 @@ def main(argv=None) -> int:
     p_an.add_argument("--derrida-samples", type=int, default=1000, help="pairs per distance of the Derrida maps")
     p_an.add_argument("--attractor-starts", type=int, default=100, help="random starts of the attractor search")
     p_an.add_argument("--max-steps", type=int, default=10_000, help="step cap of the attractor search")
+    p_an.add_argument("--batch", type=int, default=8,
+                      help="replicas per vmapped call and per partial write (a compared setting: a resume keeps it)")
     p_an.add_argument("--strict", action="store_true",
                       help="refuse, instead of writing NaN and a reason, when a replica's data are too few for a "
                            "measure")
@@ -220,7 +222,7 @@ def main(argv=None) -> int:
                                     estimator=args.estimator, surrogates=args.surrogates,
                                     internal_nodes=args.internal_nodes, derrida_samples=args.derrida_samples,
                                     attractor_starts=args.attractor_starts, max_steps=args.max_steps,
-                                    strict=args.strict, progress=not args.no_progress)
+                                    batch=args.batch, strict=args.strict, progress=not args.no_progress)
             except ReplayMismatch as e:
                 print(f"bnjax analyse: replay error: {e}", file=sys.stderr)
                 return 1

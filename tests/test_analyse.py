@@ -294,6 +294,40 @@ def test_cli_analyse(run, tmp_path, monkeypatch, capsys):
     assert r.returncode == 2 and "--rows" in r.stderr and "no such cell" in r.stderr
 
 
+def test_an_interrupted_analyse_keeps_its_rows_and_the_same_command_finishes(run, tmp_path):
+    """`bnjax analyse --batch 1` stopped by Ctrl-C once its first row is written exits 130,
+    says the rows are kept, and the same command finishes the table byte for byte as an
+    uninterrupted analysis (in-process, the same settings)."""
+    import time
+
+    from bnjax.analyse import analyse_run
+
+    d = tmp_path / "cut"
+    args = [sys.executable, "-m", "bnjax.cli", "analyse", str(run), "--out", str(d), "--rows", "0,1,2",
+            "--history", "1", "--derrida-samples", "100", "--attractor-starts", "20", "--max-steps", "1000",
+            "--batch", "1", "--no-progress"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        try:
+            if json.loads((d / "progress.json").read_text())["rows"]:
+                break
+        except (FileNotFoundError, ValueError):
+            pass
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    done = json.loads((d / "progress.json").read_text())["rows"]
+    assert proc.returncode == 130, err[-2000:]
+    assert "the rows done so far are kept; the same command continues" in err
+    assert 1 <= len(done) < 3 and not (d / "analysis.csv").exists()
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    whole = tmp_path / "whole"
+    analyse_run(run, whole, **{**KW, "rows": "0,1,2", "batch": 1})
+    assert (d / "analysis.csv").read_text() == (whole / "analysis.csv").read_text()
+
+
 def test_surrogates_add_p_values_and_leave_the_measures(run, analysed, tmp_path):
     """With --surrogates S every measure of WITH_P gets a `_p` column, (1 + #surrogates
     >= value) / (1 + S): a multiple of 1/(S + 1) in [1/(S + 1), 1], NaN only where the
