@@ -294,6 +294,34 @@ def test_cli_analyse(run, tmp_path, monkeypatch, capsys):
     assert r.returncode == 2 and "--rows" in r.stderr and "no such cell" in r.stderr
 
 
+def test_a_replay_that_misses_the_stored_fitness_exits_1_and_writes_no_measure(run, tmp_path, monkeypatch, capsys):
+    """A run whose stored fitness of row 0 was moved by 0.25 (every trial: the best trial
+    stays the best) no longer replays: `bnjax analyse` exits 1 with a replay error naming
+    the row and both numbers, and writes no table."""
+    from bnjax import cli
+
+    bad = tmp_path / "tampered"
+    shutil.copytree(run, bad, ignore=shutil.ignore_patterns("analysis*"))
+    with np.load(bad / "history.npz") as f:
+        h = {k: f[k] for k in f.files}
+    h["fitness"] = h["fitness"].copy()
+    h["fitness"][0] += np.float32(0.25)
+    np.savez(bad / "history.npz", **h)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        code = cli.main(["analyse", str(bad), "--out", str(tmp_path / "a"), "--rows", "0,1", "--history", "1",
+                         "--derrida-samples", "100", "--attractor-starts", "20", "--max-steps", "1000", "--no-progress"])
+    finally:
+        for sig, hd in handlers.items():
+            signal.signal(sig, hd)
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert re.search(r"bnjax analyse: replay error: row 0: the replayed best trial \(trial \d+\) scored [0-9.e-]+, "
+                     r"but the run stored [0-9.e-]+; the replay is not exact, so no measure is written", err), err
+    assert not (tmp_path / "a" / "analysis.csv").exists()
+
+
 def test_an_interrupted_analyse_keeps_its_rows_and_the_same_command_finishes(run, tmp_path):
     """`bnjax analyse --batch 1` stopped by Ctrl-C once its first row is written exits 130,
     says the rows are kept, and the same command finishes the table byte for byte as an
