@@ -322,37 +322,40 @@ def test_a_replay_that_misses_the_stored_fitness_exits_1_and_writes_no_measure(r
     assert not (tmp_path / "a" / "analysis.csv").exists()
 
 
-def test_an_interrupted_analyse_keeps_its_rows_and_the_same_command_finishes(run, tmp_path):
-    """`bnjax analyse --batch 1` stopped by Ctrl-C once its first row is written exits 130,
-    says the rows are kept, and the same command finishes the table byte for byte as an
-    uninterrupted analysis (in-process, the same settings)."""
-    import time
-
-    from bnjax.analyse import analyse_run
+def test_an_interrupted_analyse_keeps_its_rows_and_the_same_command_finishes(run, tmp_path, monkeypatch, capsys):
+    """`bnjax analyse --batch 1` interrupted (Ctrl-C's KeyboardInterrupt, raised inside the
+    second chunk's measures: a real signal could land before or after the short rows)
+    exits 130, says the rows are kept, keeps row 0; the same command finishes the table
+    byte for byte as an uninterrupted analysis with the same settings."""
+    from bnjax import analyse, cli
 
     d = tmp_path / "cut"
-    args = [sys.executable, "-m", "bnjax.cli", "analyse", str(run), "--out", str(d), "--rows", "0,1,2",
-            "--history", "1", "--derrida-samples", "100", "--attractor-starts", "20", "--max-steps", "1000",
-            "--batch", "1", "--no-progress"]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 240
-    while time.time() < deadline and proc.poll() is None:
-        try:
-            if json.loads((d / "progress.json").read_text())["rows"]:
-                break
-        except (FileNotFoundError, ValueError):
-            pass
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    done = json.loads((d / "progress.json").read_text())["rows"]
-    assert proc.returncode == 130, err[-2000:]
-    assert "the rows done so far are kept; the same command continues" in err
-    assert 1 <= len(done) < 3 and not (d / "analysis.csv").exists()
-    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
+    args = ["analyse", str(run), "--out", str(d), "--rows", "0,1,2", "--history", "1", "--derrida-samples", "100",
+            "--attractor-starts", "20", "--max-steps", "1000", "--batch", "1", "--no-progress"]
+    real, calls = analyse.measure_batch, []
+
+    def interrupted(*a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **kw)
+
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}  # main() installs its own
+    try:
+        monkeypatch.setattr(analyse, "measure_batch", interrupted)
+        assert cli.main(args) == 130
+        err = capsys.readouterr().err
+        assert "the rows done so far are kept; the same command continues" in err
+        assert sorted(json.loads((d / "progress.json").read_text())["rows"]) == ["0"]
+        assert not (d / "analysis.csv").exists()
+        monkeypatch.setattr(analyse, "measure_batch", real)
+        assert cli.main(args) == 0
+    finally:
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
     whole = tmp_path / "whole"
-    analyse_run(run, whole, **{**KW, "rows": "0,1,2", "batch": 1})
+    analyse.analyse_run(run, whole, **{**KW, "rows": "0,1,2", "batch": 1})
     assert (d / "analysis.csv").read_text() == (whole / "analysis.csv").read_text()
 
 
