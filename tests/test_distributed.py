@@ -143,6 +143,29 @@ def test_rendezvous_refuses_a_duplicated_process_id():
         assert err is not None and "two processes were started with process id 1" in err, (pid, err)
 
 
+def test_rendezvous_names_a_busy_port_and_another_service_on_it():
+    """Process 0 cannot serve a port another program listens on; process 1, answered by a
+    service that is not bnjax's, says so instead of waiting or starting JAX against it."""
+    with socket.create_server(("", 0)) as busy:
+        port = busy.getsockname()[1]
+        with pytest.raises(DistributedError, match=rf"process 0 of 2: cannot serve the coordinator port {port} "
+                                                   r"\(.*\); choose a free port"):
+            rendezvous(f"127.0.0.1:{port}", 2, 0, 2.0)
+
+        def answer():
+            conn, _ = busy.accept()
+            with conn:
+                conn.makefile("rb").readline()
+                conn.sendall(b"HTTP/1.1 400 Bad Request\n")
+
+        t = threading.Thread(target=answer)
+        t.start()
+        with pytest.raises(DistributedError, match=r"process 1 of 2: unexpected answer 'HTTP/1.1 400 Bad Request' "
+                                                   rf"from 127.0.0.1:{port} \(another service on that port\?\)"):
+            rendezvous(f"127.0.0.1:{port}", 2, 1, 5.0)
+        t.join(10)
+
+
 def test_rendezvous_without_a_coordinator_is_an_error_not_a_hang():
     t0 = time.monotonic()
     out = _meet(free_port(), 2, [1], timeout=1.0)
