@@ -479,9 +479,11 @@ def check_history(history: int, trials: int, ticks: int) -> dict:
     k, stream = history, trials * ticks
     rate_need = max(2, math.ceil(analysis.MIN_PER_BIN * 4 ** (k + 1)))  # samples: stream - k
     pi_need = max(2, math.ceil(analysis.MIN_PER_BIN * 4 ** (2 * k)))  # samples: stream - 2k + 1
-    least = -(-max(k + rate_need, 2 * k - 1 + pi_need) // ticks)
-    context = f"trials = {trials} of {ticks} ticks, a wheel stream of {stream} ticks"
-    hint = f"replay at least --trials {least}, or use a shorter --history"
+    need = max(k + rate_need, 2 * k - 1 + pi_need)  # ticks of stream for every wheel measure
+    least = -(-need // ticks)
+    context = f"trials = {trials} of {ticks} ticks"
+    hint = (f"replay at least --trials {least} (a wheel stream of {need} ticks serves every wheel measure), "
+            "or use a shorter --history")
     _check_samples("history", k, "entropy_rate / active_information", stream - k, 4 ** (k + 1),
                    f"alphabet**(k+1) = 4**{k + 1}", context, hint=hint)
     _check_samples("history", k, "predictive_information", stream - 2 * k + 1, 4 ** (2 * k),

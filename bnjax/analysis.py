@@ -713,11 +713,12 @@ def _check_int(measure, name, value, lo):
         raise ValueError(f"{measure}: {name} = {value!r}; must be an integer >= {lo}")
 
 
-def _check_samples(measure, n_samples, bins, what, min_per_bin,
-                   hint="use a shorter history, a coarser alphabet or a longer stream"):
+def _check_samples(measure, n_samples, bins, what, min_per_bin, hint=None):
     if n_samples < 2:
-        raise ValueError(f"{measure}: {max(n_samples, 0)} samples (the stream is too short for its history); "
-                         f"at least 2 are needed; {hint}")
+        n = max(n_samples, 0)
+        raise ValueError(f"{measure}: {n} sample{'' if n == 1 else 's'} (the history or lag takes nearly the "
+                         f"whole stream); at least 2 are needed; {hint or 'use a longer stream'}")
+    hint = hint or "use a shorter history, a coarser alphabet or a longer stream"
     need = min_per_bin * bins
     if n_samples < need:
         raise ValueError(f"{measure}: {n_samples} samples are too few for {what} = {bins} joint states: the "

@@ -46,11 +46,12 @@ DEFAULT_TIMEOUT_S = 60
 class DistributedError(RuntimeError):
     """The processes of a run cannot start together or disagree.
 
-    `failures` (from `report_status`): (process index, error type name, message) of each
-    other process that failed, so a caller can act on the kind of failure without
-    parsing the text; empty for the other errors."""
+    `failures` (from `report_status`): (process index, error type names, message) of each
+    other process that failed, the names those of the error's class and its bases (most
+    derived first, `isinstance` by name), so a caller can act on the kind of failure
+    without parsing the text; empty for the other errors."""
 
-    def __init__(self, message: str, failures: tuple[tuple[int, str, str], ...] = ()):
+    def __init__(self, message: str, failures: tuple[tuple[int, tuple[str, ...], str], ...] = ()):
         super().__init__(message)
         self.failures = failures
 
@@ -296,12 +297,22 @@ def report_status(what: str, error: BaseException | None, timeout_s: int = DEFAU
     nothing."""
     if jax.process_count() == 1:
         return
-    mine = "ok" if error is None else json.dumps([type(error).__name__, str(error)])
+    mine = "ok" if error is None else json.dumps([[c.__name__ for c in type(error).__mro__], str(error)])
     values = _exchange(what, mine, timeout_s)
-    failed = tuple((p, *json.loads(v)) for p, v in enumerate(values) if v != "ok")
+    failed = tuple((p, *_status(v)) for p, v in enumerate(values) if v != "ok")
     if failed and error is None:
-        raise DistributedError("; ".join(f"process {p} could not {what} the run: {t}: {m}" for p, t, m in failed),
+        raise DistributedError("; ".join(f"process {p} could not {what} the run: {t[0]}: {m}" for p, t, m in failed),
                                failed)
+
+
+def _status(value: str) -> tuple[tuple[str, ...], str]:
+    """(type names, message) of a failed process's status; a value that is not this
+    version's JSON (another bnjax) is reported as it came."""
+    try:
+        names, message = json.loads(value)
+        return tuple(names), message
+    except (ValueError, TypeError):
+        return ("unknown",), value
 
 
 def agree(name: str, value: str, timeout_s: int = DEFAULT_TIMEOUT_S,

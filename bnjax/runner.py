@@ -136,7 +136,7 @@ class Run:
         try:
             distributed.report_status("create", None)
         except distributed.DistributedError as e:
-            if any(kind == "ConfigError" for _, kind, _ in e.failures):  # a share refused while building
+            if any("ConfigError" in kinds for _, kinds, _ in e.failures):  # a share refused while building
                 rundir.discard_new(out)
             lock.release()
             raise

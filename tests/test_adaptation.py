@@ -284,6 +284,7 @@ def test_live_batch_is_each_robot_s_own_life():
     one = jax.jit(lambda pr, lf: ad.live(pr, lf, p, 4))
     for i in range(3):
         alone = one(params[i], lives[i])
+        assert jax.tree.structure(alone) == jax.tree.structure((end, hist))
         for a, b in zip(jax.tree.leaves(alone), jax.tree.leaves((end, hist))):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[i])
 

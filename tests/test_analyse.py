@@ -226,16 +226,18 @@ def test_history_refusal_names_the_least_trials_that_would_do():
 
     assert check_history(2, 514, 2) == {"samples_rate": 1026, "samples_pi": 1025, "samples_te": 1026,
                                         "samples_phi": 1027}
-    with pytest.raises(ValueError, match=r"^history = 2 \(trials = 513 of 2 ticks, a wheel stream of 1026 ticks\): "
-                                         r"predictive_information: 1023 samples are too few.*\(1024 samples\); "
-                                         r"replay at least --trials 514, or use a shorter --history$"):
+    with pytest.raises(ValueError, match=r"^history = 2 \(trials = 513 of 2 ticks\): predictive_information: 1023 "
+                                         r"samples are too few.*\(1024 samples\); replay at least --trials 514 \(a "
+                                         r"wheel stream of 1027 ticks serves every wheel measure\), or use a "
+                                         r"shorter --history$"):
         check_history(2, 513, 2)
-    # a run of 2 ticks: the history is longer than the stream, so no sample at all
-    with pytest.raises(ValueError, match=r"entropy_rate / active_information: 0 samples \(the stream is too short "
-                                         r"for its history\); at least 2 are needed; replay at least --trials 514"):
+    # a stream of 2 ticks: the history leaves no sample at all
+    with pytest.raises(ValueError, match=r"entropy_rate / active_information: 0 samples \(the history or lag takes "
+                                         r"nearly the whole stream\); at least 2 are needed; replay at least "
+                                         r"--trials 514"):
         check_history(2, 1, 2)
     assert check_history(2, 4, 300)["samples_pi"] == 1197
-    with pytest.raises(ValueError, match="replay at least --trials 4,"):
+    with pytest.raises(ValueError, match=r"replay at least --trials 4 \("):
         check_history(2, 3, 300)
 
 
@@ -250,9 +252,9 @@ def test_bad_input_is_refused_with_its_numbers(run, tmp_path):
     with pytest.raises(ValueError, match="the run is not finished"):
         analyse_run(partial, tmp_path / "a", **KW)
     # history 5: the wheel pair's 4**6 joint states need 16384 samples; 300 ticks give 295
-    with pytest.raises(ValueError, match=r"history = 5 \(trials = 1 of 300 ticks, a wheel stream of 300 ticks\).*"
-                                         r"295 samples are too few.*4\*\*6 = 4096 joint states.*16384 samples.*"
-                                         r"replay at least --trials 13982, or use a shorter --history"):
+    with pytest.raises(ValueError, match=r"history = 5 \(trials = 1 of 300 ticks\).*295 samples are too few.*"
+                                         r"4\*\*6 = 4096 joint states.*16384 samples.*replay at least --trials 13982 "
+                                         r"\(a wheel stream of 4194313 ticks serves every wheel measure\)"):
         analyse_run(run, tmp_path / "b", **{**KW, "history": 5})
     with pytest.raises(ValueError, match=r"internal_nodes = 4 .*299 samples are too few.*1024 samples\); "
                                          r"replay more --trials, or fewer --internal-nodes"):
@@ -269,10 +271,18 @@ def test_bad_input_is_refused_with_its_numbers(run, tmp_path):
         analyse_run(run, tmp_path / "e", **KW)
 
 
+def one_device(monkeypatch):
+    """In-process `cli.main` on this process's one device: the device count appended to
+    the XLA flags bnjax set at import (kept, so the analysis records them)."""
+    import os
+
+    monkeypatch.setenv("XLA_FLAGS", f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=1")
+
+
 def test_cli_analyse(run, tmp_path, monkeypatch, capsys):
     from bnjax import cli
 
-    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")  # the CLI leaves it as set
+    one_device(monkeypatch)  # the CLI leaves it as set
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}  # main() installs its own
     try:
         d = tmp_path / "cli"
@@ -307,7 +317,7 @@ def test_a_replay_that_misses_the_stored_fitness_exits_1_and_writes_no_measure(r
     h["fitness"] = h["fitness"].copy()
     h["fitness"][0] += np.float32(0.25)
     np.savez(bad / "history.npz", **h)
-    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+    one_device(monkeypatch)
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         code = cli.main(["analyse", str(bad), "--out", str(tmp_path / "a"), "--rows", "0,1", "--history", "1",
@@ -340,7 +350,7 @@ def test_an_interrupted_analyse_keeps_its_rows_and_the_same_command_finishes(run
             raise KeyboardInterrupt
         return real(*a, **kw)
 
-    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+    one_device(monkeypatch)
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}  # main() installs its own
     try:
         monkeypatch.setattr(analyse, "measure_batch", interrupted)
@@ -370,8 +380,8 @@ def test_surrogates_add_p_values_and_leave_the_measures(run, analysed, tmp_path)
     with_p, plain = _table(tmp_path / "s" / "analysis.csv"), _table(analysed[0] / "analysis.csv")
     assert len(with_p) == len(plain) == 4
     for a, b in zip(with_p, plain):
+        assert {k: v for k, v in a.items() if not k.endswith("_p")} == b
         for name in WITH_P:
-            assert a[name] == b[name], name
             p = float(a[f"{name}_p"])
             if math.isnan(float(a[name])):
                 assert math.isnan(p), name

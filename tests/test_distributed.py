@@ -143,6 +143,24 @@ def test_rendezvous_refuses_a_duplicated_process_id():
         assert err is not None and "two processes were started with process id 1" in err, (pid, err)
 
 
+def test_a_failed_status_carries_the_error_class_and_its_bases():
+    """What `report_status` publishes for a failure: the class names, most derived first
+    (so a subclass of ConfigError still reads as one), and the message; a value that is
+    not this format (another bnjax version) comes back as it was, type unknown."""
+    import json
+
+    from bnjax.config import ConfigError
+
+    class Narrower(ConfigError):
+        pass
+
+    sent = json.dumps([[c.__name__ for c in Narrower.__mro__], "arena.start: outside"])
+    names, message = distributed._status(sent)
+    assert names[:3] == ("Narrower", "ConfigError", "ValueError") and message == "arena.start: outside"
+    assert distributed._status("ConfigError: old text") == (("unknown",), "ConfigError: old text")
+    assert distributed._status("[1]") == (("unknown",), "[1]")
+
+
 def test_rendezvous_names_a_busy_port_and_another_service_on_it():
     """Process 0 cannot serve a port another program listens on; process 1, answered by a
     service that is not bnjax's, says so instead of waiting or starting JAX against it."""
@@ -153,12 +171,13 @@ def test_rendezvous_names_a_busy_port_and_another_service_on_it():
             rendezvous(f"127.0.0.1:{port}", 2, 0, 2.0)
 
         def answer():
+            busy.settimeout(10)  # never blocks the worker's exit if rendezvous fails first
             conn, _ = busy.accept()
             with conn:
                 conn.makefile("rb").readline()
                 conn.sendall(b"HTTP/1.1 400 Bad Request\n")
 
-        t = threading.Thread(target=answer)
+        t = threading.Thread(target=answer, daemon=True)
         t.start()
         with pytest.raises(DistributedError, match=r"process 1 of 2: unexpected answer 'HTTP/1.1 400 Bad Request' "
                                                    rf"from 127.0.0.1:{port} \(another service on that port\?\)"):

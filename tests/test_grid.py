@@ -276,7 +276,7 @@ def test_every_builtin_mechanism_runs_from_its_config_fields():
     rewirings for inputs, structure and functions (q_min..q_max = 2..4), one or two
     outputs moved, and both for inputs_outputs; the first trial proposes nothing. The
     genomes stay valid: outputs distinct and off the sensor-fed nodes, inputs without
-    self-loops, tables of 2**k bits."""
+    self-loops, tables packed as the network's, changed only by an accepted proposal."""
     from bnjax import mechanisms as mech
 
     names = ["inputs", "outputs", "inputs_outputs", "structure", "functions"]
@@ -308,8 +308,12 @@ def test_every_builtin_mechanism_runs_from_its_config_fields():
         if m == "structure":
             inputs = best["inputs"]
             assert ((0 <= inputs) & (inputs < 30)).all() and not (inputs == np.arange(30)[None, :, None]).any()
-        if m == "functions":
-            assert ((0 <= best["tables"]) & (best["tables"] < 2**8)).all()
+        if m == "functions":  # packed k = 3 tables (uint8, one per node); the inputs stay the network's
+            t0 = np.asarray(b.params.network.tables)
+            assert best["tables"].dtype == t0.dtype == np.uint8 and best["tables"].shape == t0.shape == (2, 30)
+            flipped = np.unpackbits((best["tables"] ^ t0)[..., None], axis=-1).sum((1, 2))
+            accepted = t["accepted"][t["mechanism.name"] == m][:, 1:].any(1)
+            assert ((flipped > 0) <= accepted).all()  # a robot that never accepted keeps its tables
     # inputs_outputs: with p_outputs 0.7, some of its 10 proposals move outputs too (q above q_max)
     q = t["q"][t["mechanism.name"] == "inputs_outputs"][:, 1:]
     assert (q > 4).any()

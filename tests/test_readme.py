@@ -32,24 +32,30 @@ def _python_block(path: Path, heading: str) -> str:
 
 
 def test_readme_library_block_runs():
-    """The README's "Library use" block as written, at 20 ticks and 8 robots: one trial,
-    a vmapped batch, the user's own scan of `tick`, and `per_device`, whose numbers equal
-    the plain vmapped trial's on the same inputs."""
-    import jax
+    """The README's "Library use" block as written, at 20 ticks and 8 robots, in a process
+    with 3 host devices: one trial, a vmapped batch, the user's own scan of `tick`, and
+    `per_device` on `shard`-ed inputs (8 robots padded to 9), whose numbers equal the plain
+    vmapped trial's on the same inputs."""
+    import os
+    import subprocess
 
     code = _python_block(ROOT / "README.md", "## Library use")
     small = code.replace("ticks=1200", "ticks=20").replace("length=1200", "length=20").replace(", 512)", ", 8)")
-    assert small.count("20") >= 3 and "512)" not in small.replace("shard(batch, 512)", "")
-    small = small.replace("shard(batch, 512)", "shard(batch, 8)").replace("shard(states, 512)", "shard(states, 8)")
-    ns = {}
-    exec(compile(small, "README.md", "exec"), ns)
-    assert ns["traj"].bits.shape == (20, 24)
-    assert ns["fitness"].shape == (8,) and ns["mean_f"].shape == (20,)
-    assert bool(((ns["fitness"] >= 0) & (ns["fitness"] <= 1)).all())
-    again, f_plain = ns["trial"](ns["batch"], ns["states"])
-    _, f_dev = ns["trial_all"](ns["batch"], ns["states"])
-    np.testing.assert_array_equal(np.asarray(f_dev)[:8], np.asarray(f_plain))
-    assert jax.tree.structure(again) == jax.tree.structure(ns["states"])
+    assert code.count("1200") == 3 and small.count(", 8)") == 3 and "512" not in small  # split, 2 shards
+    check = """
+import numpy as np
+assert jax.local_device_count() == 3
+assert traj.bits.shape == (20, 24) and mean_f.shape == (20,) and fitness.shape == (9,)  # padded to 3 devices
+s_in = jax.vmap(lambda k: bnjax.init_state(k, 100))(jax.random.split(jax.random.key(5), 8))
+_, f_plain = trial(batch, s_in)
+_, f_dev = trial_all(bnjax.shard(batch, 8), bnjax.shard(s_in, 8))
+np.testing.assert_array_equal(np.asarray(f_dev)[:8], np.asarray(f_plain))
+assert ((np.asarray(f_plain) >= 0) & (np.asarray(f_plain) <= 1)).all()
+print("ok")
+"""
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=3", "JAX_PLATFORMS": "cpu"}
+    r = subprocess.run([sys.executable, "-c", small + check], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr[-3000:]
 
 
 def test_analysis_sketch_runs():
@@ -88,13 +94,22 @@ def test_readme_toml_blocks_are_valid_configs():
 
     blocks = re.findall(r"```toml\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
     assert len(blocks) == 2
-    shapes = []
+    exps = []
     for b in blocks:
         d = tomllib.loads(b)
         d.setdefault("experiment", {})["preset"] = "paper"
-        exp = from_dict(d, "README.md")
-        shapes.append((len(exp.cells()), len(exp.programs())))
-    assert shapes == [(4, 4), (60, 4)]
+        exps.append(from_dict(d, "README.md"))
+    assert [(len(e.cells()), len(e.programs())) for e in exps] == [(4, 4), (60, 4)]
+    assert [p[0]["robot.count"] for p in exps[0].programs()] == [1, 2, 4, 8]
+    # the grid: each program holds one (k, mechanism) pair and all 5 x 3 biases and noises
+    progs = exps[1].programs()
+    assert sorted((p[0]["network.k"], p[0]["mechanism.name"]) for p in progs) == [
+        (2, "functions"), (2, "inputs"), (3, "functions"), (3, "inputs")]
+    for p in progs:
+        assert len(p) == 15 and {(c["network.k"], c["mechanism.name"]) for c in p} == {
+            (p[0]["network.k"], p[0]["mechanism.name"])}
+        assert {(c["network.bias"], c["sensing.noise"]) for c in p} == {
+            (b, z) for b in (0.1, 0.21, 0.5, 0.79, 0.9) for z in (0.0, 0.01, 0.05)}
 
 
 def test_evosax_example_runs_with_the_same_budget():

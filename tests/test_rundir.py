@@ -223,7 +223,7 @@ def test_resume_without_checkpoints_or_fingerprint(done, tmp_path):
 
 def test_what_is_not_a_run_or_has_nothing_yet_is_named(done, tmp_path):
     """A file, a directory without config.toml, and a run killed before its first chunk
-    (no history.npz, no checkpoint) are each refused by name; nothing is read from them."""
+    (no history.npz, no checkpoint) are each refused by name."""
     (tmp_path / "file").write_text("x")
     with pytest.raises(rundir.RunDirError, match=r"/file is not a directory$"):
         rundir.read_experiment(tmp_path / "file")

@@ -166,6 +166,7 @@ def test_a_scan_of_the_public_tick_is_the_recorded_trial():
     p, s = _params(nets, coups, noise=0.01), _state(POSES[:3], 4)
     end, _, _, rec = swarm.rollout(p, s, 50, record=True)
     mine_end, mine = jax.jit(lambda p, s: jax.lax.scan(lambda st, _: swarm.tick(p, st), s, None, length=50))(p, s)
+    assert jax.tree.structure((end, rec)) == jax.tree.structure((mine_end, mine))
     for x, y in zip(jax.tree.leaves((end, rec)), jax.tree.leaves((mine_end, mine))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for bad in (0, 2.5, True):
