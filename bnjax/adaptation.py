@@ -116,10 +116,21 @@ def init_life(key, net: BooleanNetwork, arena: Arena, protocol: Protocol, bot: F
     robot's state is a `robot.State` or, with `protocol.physics` "dynamics2d", a
     `robot.SolverState` at rest at the start pose in `arena`; the keys drawn are the same
     either way (the same networks, couplings, poses and streams: a paired design)."""
+    return init_life_placed(key, net, arena, protocol, bot, initial_best, temperature)[:2]
+
+
+def init_life_placed(key, net: BooleanNetwork, arena: Arena, protocol: Protocol, bot: FootBot = FOOTBOT,
+                     initial_best=-math.inf, temperature=0.0) -> tuple[Life, jax.Array, jax.Array | None]:
+    """`init_life`'s (Life, initial coupling) and, with random start poses, placed bool[]:
+    whether the pose was found (`random_pose_found`; False: it overlaps an obstacle and the
+    caller must refuse it, as `grid.make_batch` does); None with a fixed pose."""
     k_sim, k_adapt, k_coupling, k_pose = life_keys(key)
-    pose = protocol.start if protocol.start_pose == "fixed" else random_pose(k_pose, arena, bot)
+    if protocol.start_pose == "fixed":
+        pose, placed = protocol.start, None
+    else:
+        pose, placed = random_pose_found(k_pose, arena, bot)
     sim = robot.init_state(k_sim, net.inputs.shape[-2], pose, bot.num_sensors, protocol.physics, arena)
-    return fresh_life(k_adapt, k_coupling, net, sim, protocol, bot, initial_best, temperature)
+    return (*fresh_life(k_adapt, k_coupling, net, sim, protocol, bot, initial_best, temperature), placed)
 
 
 def life_keys(key) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:

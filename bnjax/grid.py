@@ -160,14 +160,11 @@ def build_batch(keys, rows: dict, program: Program, arena: Arena):
         if m == 1:
             k_net, k_life = jax.random.split(key)
             net = network(k_net, row)
-            life, c0 = adaptation.init_life(k_life, net, arena, program.protocol, program.bot, row["initial_best"],
-                                            row["temperature"])
+            life, c0, placed = adaptation.init_life_placed(k_life, net, arena, program.protocol, program.bot,
+                                                           row["initial_best"], row["temperature"])
             params = robot.Params(net, arena, c0, row["dual"], row["noise"], row["saturation"], row["threshold"],
                                   row["wheel_speed"], program.noise_stream)
-            placed = None
-            if program.protocol.start_pose == "random":  # the pose init_life drew, found or not
-                placed = adaptation.random_pose_found(adaptation.life_keys(k_life)[3], arena, program.bot)[1][None]
-            return params, life, placed
+            return params, life, None if placed is None else placed[None]
         split = jax.vmap(lambda r: jax.random.split(jax.random.fold_in(key, r)))(jnp.arange(m))
         nets = jax.vmap(lambda k: network(k, row))(split[:, 0])
         if program.shared_network:
