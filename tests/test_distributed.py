@@ -80,16 +80,17 @@ def test_one_process_needs_nothing():
     assert distributed.share(7) == Share(1, 0, 7)
 
 
-def _meet(port, count, ids, timeout=5.0, counts=None):
-    """rendezvous of the given process ids in threads; {id: None or the error text}."""
-    out = {}
+def _meetings(port, count, ids, timeout=5.0, counts=None):
+    """rendezvous of the given process ids (repeats allowed) in threads, started 50 ms
+    apart; [(id, None or the error text)] in the order they ended."""
+    out = []
 
     def one(pid, n):
         try:
             rendezvous(f"127.0.0.1:{port}", n, pid, timeout)
-            out[pid] = None
+            out.append((pid, None))
         except DistributedError as e:
-            out[pid] = str(e)
+            out.append((pid, str(e)))
 
     threads = [threading.Thread(target=one, args=(pid, (counts or {}).get(pid, count))) for pid in ids]
     for t in threads:
@@ -98,6 +99,11 @@ def _meet(port, count, ids, timeout=5.0, counts=None):
     for t in threads:
         t.join(30)
     return out
+
+
+def _meet(port, count, ids, timeout=5.0, counts=None):
+    """`_meetings` of distinct ids as {id: None or the error text}."""
+    return dict(_meetings(port, count, ids, timeout, counts))
 
 
 def test_rendezvous_meets_everyone():
@@ -121,22 +127,8 @@ def test_rendezvous_refuses_disagreeing_process_counts():
 def test_rendezvous_refuses_a_duplicated_process_id():
     """Two processes started with id 1 (of 3): both, and process 0, stop naming the id,
     within the timeout, instead of process 2's absence showing up later."""
-    port, out = free_port(), []
-
-    def one(pid):
-        try:
-            rendezvous(f"127.0.0.1:{port}", 3, pid, 5.0)
-            out.append((pid, None))
-        except DistributedError as e:
-            out.append((pid, str(e)))
-
-    threads = [threading.Thread(target=one, args=(pid,)) for pid in (0, 1, 1)]
     t0 = time.monotonic()
-    for t in threads:
-        t.start()
-        time.sleep(0.05)
-    for t in threads:
-        t.join(30)
+    out = _meetings(free_port(), 3, [0, 1, 1])
     assert time.monotonic() - t0 < 10
     assert sorted(pid for pid, _ in out) == [0, 1, 1]
     for pid, err in out:
