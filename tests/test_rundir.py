@@ -335,3 +335,41 @@ def test_a_swallowed_signal_still_stops_at_the_next_checkpoint(tmp_path):
         assert run.epoch == 1
     finally:
         run.close()
+
+
+@pytest.mark.parametrize("names, kept", [
+    (("ConfigError", "ValueError", "Exception", "BaseException", "object"), False),
+    (("MyConfigError", "ConfigError", "ValueError", "Exception", "BaseException", "object"), False),
+    (("XlaRuntimeError", "RuntimeError", "Exception", "BaseException", "object"), True),
+    (("unknown",), True),
+])
+def test_a_peer_failure_discards_the_new_run_only_when_it_was_a_refusal(tmp_path, monkeypatch, names, kept):
+    """Process 0 has written the directory and built its share when it hears that another
+    process failed. A refusal (a ConfigError, or a subclass by its bases' names) means no
+    run was possible: the directory is emptied, so the same command can be given again.
+    Any other failure (a crash, memory, a foreign status) leaves the run as a killed one
+    is left: config and metadata at epoch 0, unlocked, and `resume` takes it up."""
+    from bnjax import distributed
+    from bnjax.runner import Run
+
+    def peer_failed(what, error, timeout_s=None):
+        if error is None:
+            raise distributed.DistributedError(f"process 1 could not {what} the run: {names[0]}: boom",
+                                               ((1, names, "boom"),))
+
+    monkeypatch.setattr(distributed, "report_status", peer_failed)
+    exp = cfg.load(_config(tmp_path))
+    with pytest.raises(distributed.DistributedError, match=f"process 1 could not create the run: {names[0]}: boom"):
+        Run.create(exp, tmp_path / "r")
+    assert (tmp_path / "r" / "config.toml").exists() is kept
+    assert (tmp_path / "r" / "metadata.json").exists() is kept
+    monkeypatch.undo()
+    if kept:
+        run = Run.open(tmp_path / "r")  # the lock was released: a resume can take it
+        try:
+            assert run.epoch == 0
+        finally:
+            run.close()
+    else:
+        run = Run.create(exp, tmp_path / "r")  # the same command again
+        run.close()
