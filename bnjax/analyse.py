@@ -492,17 +492,25 @@ def check_history(history: int, trials: int, ticks: int) -> dict:
             "samples_phi": stream - 1}
 
 
-def resolve_internal_nodes(internal_nodes, n_min: int, stream: int, context: str):
+def resolve_internal_nodes(internal_nodes, n_min: int, stream: int, context: str, ticks: int | None = None):
     """(m or None, reason): an explicit count is checked (refused when the exact
     bipartition search or the samples cannot take it); None picks the largest of 4, 3, 2
-    the samples allow."""
+    the samples allow. With `ticks` (a trial's length), a refusal or reason names the
+    fewest --trials that would serve."""
     need = lambda m: analysis.MIN_PER_BIN * 4**m  # noqa: E731  (2**m whole states at t-1 and t)
+
+    def more_trials(m):
+        if ticks is None:
+            return "replay more --trials"
+        least = math.ceil(need(m)) + 1  # ticks of stream: samples are stream - 1
+        return f"replay at least --trials {-(-least // ticks)} (a stream of {least} ticks)"
+
     if internal_nodes is None:
         for m in AUTO_INTERNAL_NODES:
             if m <= n_min and stream - 1 >= need(m):
                 return m, ""
         return None, (f"integrated_information: {stream - 1} samples are too few even for 2 internal nodes "
-                      f"({need(2):g} needed); replay more --trials")
+                      f"({need(2):g} needed); {more_trials(2)}")
     m = _int_setting("internal_nodes", internal_nodes, 2)
     if m > MAX_INTERNAL_NODES or m > n_min:
         raise ValueError(f"internal_nodes = {m}: integrated information searches every bipartition exactly "
@@ -510,7 +518,7 @@ def resolve_internal_nodes(internal_nodes, n_min: int, stream: int, context: str
                          f"network analysed has n = {n_min}")
     _check_samples("internal_nodes", m, "integrated_information", stream - 1, 4**m,
                    f"alphabet**2 (whole states at t-1 and t) = {2**m}**2", context,
-                   hint="replay more --trials, or fewer --internal-nodes")
+                   hint=f"{more_trials(m)}, or fewer --internal-nodes")
     return m, ""
 
 
@@ -719,7 +727,7 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
     stream = t_min * trials
     context = f"trials = {trials} of {t_min} ticks"
     samples = check_history(history, trials, t_min)
-    m, phi_reason = resolve_internal_nodes(internal_nodes, min(n_of.values()), stream, context)
+    m, phi_reason = resolve_internal_nodes(internal_nodes, min(n_of.values()), stream, context, t_min)
     if m is None and strict:
         raise ValueError(f"internal_nodes: {phi_reason}")
     if len(set(ticks_of.values())) > 1:  # sample counts per row below; checks above used the shortest

@@ -241,6 +241,29 @@ def test_history_refusal_names_the_least_trials_that_would_do():
         check_history(2, 3, 300)
 
 
+def test_internal_nodes_refusal_names_the_least_trials_that_would_do():
+    """m internal nodes: 2**m whole states at t-1 and t, 4 samples per joint state, so
+    4 * 4**m samples, one fewer than the stream's ticks. m = 3: 256 samples, a stream of
+    257 ticks: 129 trials of 2 ticks (128 give 255 samples)."""
+    from bnjax.analyse import resolve_internal_nodes
+
+    assert resolve_internal_nodes(3, 30, 2 * 129, "trials = 129 of 2 ticks", ticks=2) == (3, "")
+    with pytest.raises(ValueError, match=r"^internal_nodes = 3 \(trials = 128 of 2 ticks\): integrated_information: "
+                                         r"255 samples are too few for .* \(256 samples\); replay at least --trials "
+                                         r"129 \(a stream of 257 ticks\), or fewer --internal-nodes$"):
+        resolve_internal_nodes(3, 30, 2 * 128, "trials = 128 of 2 ticks", ticks=2)
+    # without a trial length (a caller with its own streams) the hint stays general
+    with pytest.raises(ValueError, match=r"replay more --trials, or fewer --internal-nodes$"):
+        resolve_internal_nodes(3, 30, 256, "a stream of 256 ticks")
+    # chosen automatically: the largest of 4, 3, 2 the samples and the network allow
+    assert resolve_internal_nodes(None, 30, 1025, "", ticks=1025) == (4, "")
+    assert resolve_internal_nodes(None, 30, 1024, "", ticks=1024) == (3, "")
+    assert resolve_internal_nodes(None, 2, 1025, "", ticks=1025) == (2, "")
+    assert resolve_internal_nodes(None, 30, 64, "", ticks=2) == (
+        None, "integrated_information: 63 samples are too few even for 2 internal nodes (64 needed); "
+              "replay at least --trials 33 (a stream of 65 ticks)")
+
+
 def test_bad_input_is_refused_with_its_numbers(run, tmp_path):
     from bnjax.analyse import analyse_run
 
@@ -257,7 +280,8 @@ def test_bad_input_is_refused_with_its_numbers(run, tmp_path):
                                          r"\(a wheel stream of 4194313 ticks serves every wheel measure\)"):
         analyse_run(run, tmp_path / "b", **{**KW, "history": 5})
     with pytest.raises(ValueError, match=r"internal_nodes = 4 .*299 samples are too few.*1024 samples\); "
-                                         r"replay more --trials, or fewer --internal-nodes"):
+                                         r"replay at least --trials 4 \(a stream of 1025 ticks\), or fewer "
+                                         r"--internal-nodes$"):
         analyse_run(run, tmp_path / "c", **{**KW, "internal_nodes": 4})
     with pytest.raises(ValueError, match="internal_nodes = 25: .*at most 20 nodes.*n = 30"):
         analyse_run(run, tmp_path / "c", **{**KW, "internal_nodes": 25})
