@@ -8,6 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hst
 from scipy import stats
 
 from bnjax import analysis as an
@@ -633,6 +635,59 @@ def test_estimates_match_pyinform():
             v = np.stack([y[r][1:], y[r][:-1], x[r][:-1]], axis=1)  # y_t, y_{t-1}, x_{t-1}
             corr = _mm_correction((1, v[:, :2]), (1, v[:, 1:]), (-1, v[:, 1:2]), (-1, v))
             assert float(te[r]) == pytest.approx(pyinform.transfer_entropy(x[r], y[r], 1) + corr, abs=2e-5)
+
+
+# Property checks on small ternary streams: one static shape, plug-in estimates, so each
+# measure compiles once for every example hypothesis draws.
+PR, PT, PB = 4, 600, 3  # streams per example, their length, the alphabet
+_plugin = jax.jit(lambda x, y: (
+    jax.vmap(lambda s: an.entropy_rate(s, PB, 1).value)(x),
+    jax.vmap(lambda s: an.active_information(s, PB, 1).value)(x),
+    jax.vmap(lambda s: an.predictive_information(s, PB, 1).value)(x),
+    jax.vmap(lambda s, t: an.transfer_entropy(s, t, PB, PB, 1, 1, 1).value)(x, y)))
+
+
+def _sticky_pair(seed, stay, couple):
+    """int32[PR, PT] ternary streams: X keeps its symbol with probability `stay`, else
+    draws uniformly; Y copies X's previous symbol with probability `couple`, else draws
+    uniformly. NumPy draws, so no example compiles anything."""
+    rng = np.random.default_rng(seed)
+    u, v = rng.random((2, PR, PT))
+    draw = rng.integers(0, PB, (2, PR, PT))
+    x, y = np.empty((PR, PT), np.int32), np.empty((PR, PT), np.int32)
+    x[:, 0], y[:, 0] = draw[0, :, 0], draw[1, :, 0]
+    for t in range(1, PT):
+        x[:, t] = np.where(u[:, t] < stay, x[:, t - 1], draw[0, :, t])
+        y[:, t] = np.where(v[:, t] < couple, x[:, t - 1], draw[1, :, t])
+    return x, y
+
+
+@settings(max_examples=25, deadline=None)
+@given(hst.integers(0, 2**31 - 1), hst.floats(0.0, 0.95), hst.floats(0.0, 1.0), hst.permutations(range(PB)),
+       hst.permutations(range(PB)))
+def test_plugin_information_bounds_relabelling_and_pyinform(seed, stay, couple, relabel_x, relabel_y):
+    """For any streams, the plug-in estimates obey what their definitions force:
+    0 <= h_1 <= log2 3, and AIS, PI, TE are (conditional) mutual informations of
+    empirical laws, so >= 0; they depend on the counts only, so renaming the symbols of
+    X and of Y (any permutations) leaves each one unchanged; and they equal pyinform's
+    plug-in values (its k = 1 history; PI with k = 1 is the lag-1 mutual information)."""
+    pyinform = pytest.importorskip("pyinform")
+    x, y = _sticky_pair(seed, stay, couple)
+    got = [np.asarray(v) for v in _plugin(x, y)]
+    rate, ais, pi, te = got
+    eps = 2e-5
+    assert np.all(rate >= -eps) and np.all(rate <= math.log2(PB) + eps), rate
+    for v in (ais, pi, te):
+        assert np.all(v >= -eps), v
+    px, py = np.asarray(relabel_x)[x], np.asarray(relabel_y)[y]
+    for a, b in zip(got, _plugin(px, py)):
+        np.testing.assert_allclose(np.asarray(b), a, rtol=0, atol=eps)
+    for r in range(PR):
+        assert float(rate[r]) == pytest.approx(pyinform.entropy_rate(x[r], 1), abs=eps)
+        assert float(ais[r]) == pytest.approx(pyinform.active_info(x[r], 1), abs=eps)
+        assert float(te[r]) == pytest.approx(pyinform.transfer_entropy(x[r], y[r], 1), abs=eps)
+        # with k = 1 both AIS and PI are I(X_{t-1}; X_t) over the same T - 1 pairs
+        assert float(pi[r]) == pytest.approx(pyinform.mutual_info(x[r][:-1], x[r][1:]), abs=eps)
 
 
 def _dit_mi(rows, a, b):
