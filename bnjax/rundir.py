@@ -119,6 +119,8 @@ class Lock:
                     pass
                 continue
             except OSError as e:
+                if not self.path.parent.is_dir():  # a typo'd path or a file: say so, as the readers do
+                    raise RunDirError(f"{self.path.parent} is not a directory") from None
                 raise disk_error(self.path, e) from None
             with os.fdopen(fd, "w") as f:
                 json.dump(info, f)

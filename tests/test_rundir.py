@@ -237,6 +237,12 @@ def test_what_is_not_a_run_or_has_nothing_yet_is_named(done, tmp_path):
     with pytest.raises(rundir.RunDirError, match=r"has not finished its first chunk yet \(no checkpoint\); "
                                                  r"nothing to report"):
         rundir.load(early)
+    # the commands lock first: a missing path or a file is named the same way there
+    for path in (tmp_path / "file", tmp_path / "missing"):
+        with pytest.raises(rundir.RunDirError, match=rf"^{path} is not a directory$"):
+            rundir.Lock(path, "report").acquire()
+    r = bnjax("report", str(tmp_path / "missing"))
+    assert r.returncode == 2 and r.stderr.strip().endswith(f"{tmp_path / 'missing'} is not a directory"), r.stderr
 
 
 def test_checkpoint_of_another_config_is_refused(done, tmp_path):
