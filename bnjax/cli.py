@@ -198,7 +198,11 @@ def main(argv=None) -> int:
             from bnjax.runner import Run
 
             run = Run.open(args.dir, restart=args.restart, allow_jax_change=args.allow_jax_change)
-            print(f"{_who()}resuming {run.exp.name} at epoch {run.epoch}/{run.grid.trials}")
+            if run.epoch >= run.grid.trials:
+                print(f"{_who()}{run.exp.name} is finished (epoch {run.epoch}/{run.grid.trials}): nothing is left to "
+                      "run; its results are written again from the last checkpoint")
+            else:
+                print(f"{_who()}resuming {run.exp.name} at epoch {run.epoch}/{run.grid.trials}")
             run.execute(progress=not args.no_progress, pending_stop=_pending_stop)
         elif args.command == "export":
             from bnjax import export, rundir

@@ -264,7 +264,8 @@ class Run:
         if primary:
             rundir.write_results(self.out, g)
             if g.epoch >= e_total:
-                meta.update(status="finished", end_time=rundir.now())
+                if meta.get("status") != "finished":  # a finished run resumed again keeps its end time
+                    meta.update(status="finished", end_time=rundir.now())
                 rundir.write_meta(self.out, meta)
 
     def _checkpoint_tree(self) -> dict:

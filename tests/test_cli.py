@@ -104,8 +104,14 @@ def test_resume_refuses_another_jax_unless_allowed_and_records_it(uninterrupted,
     assert "--allow-jax-change" in r.stderr
     r = bnjax("resume", str(run), "--no-progress", "--allow-jax-change")
     assert r.returncode == 0, r.stderr
+    # the run was finished: nothing is computed, and it keeps its end time and elapsed time
+    assert "kill-test is finished (epoch 12/12): nothing is left to run" in r.stdout
+    before = meta
     meta = json.loads((run / "metadata.json").read_text())
     assert meta["jax_changes"] == [{"epoch": 12, "from": "0.0.1", "to": jax.__version__}]
+    assert (meta["status"], meta["end_time"], meta["elapsed_s"]) == ("finished", before["end_time"],
+                                                                      before["elapsed_s"])
+    assert (run / "results.csv").read_text() == (full / "results.csv").read_text()
     r = bnjax("report", str(run))  # reading a run never needs its JAX
     assert r.returncode == 0, r.stderr
 
