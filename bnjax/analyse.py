@@ -850,11 +850,7 @@ def _never_beaten(exp, hist, row, best) -> bool:
 
 
 def _prepare_out(out: Path) -> None:
-    for parent in [out, *out.parents]:
-        if parent.exists() and not parent.is_dir():
-            raise rundir.RunDirError(f"--out {out}: {parent} is a file, not a directory")
-        if parent.exists():
-            break
+    rundir.check_out(out)
     if out.exists():
         entries = [p.name for p in out.iterdir() if p.name != rundir.LOCK]
         if entries and not (out / PROGRESS).exists():

@@ -1178,6 +1178,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
 
     run_dir = Path(run_dir)
     exp, hist, meta = rundir.load(run_dir)
+    rundir.check_out(out)
     if meta.get("status") != "finished" or not (run_dir / "final.npz").exists():
         raise ValueError(f"{run_dir}: the run is not finished (status {meta.get('status')!r}); finish it with "
                          f"`bnjax resume {run_dir}` before exporting")
@@ -1213,9 +1214,12 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
         saved = dataclasses.replace(params, noise=np.asarray(level, np.float32))
         planned.append((Path(out) / f"row{row}", texts, info, saved))
     for d, texts, info, params in planned:
-        _write_texts(d, texts, log)
-        (d / EXPORT_INFO).write_text(json.dumps(info, indent=1))
-        save_robot(d / ROBOT_FILE, params)
+        try:
+            _write_texts(d, texts, log)
+            (d / EXPORT_INFO).write_text(json.dumps(info, indent=1))
+            save_robot(d / ROBOT_FILE, params)
+        except OSError as e:
+            raise rundir.RunDirError(f"cannot write {e.filename or d}: {e.strerror or e}") from None
     return [d for d, *_ in planned]
 
 

@@ -302,8 +302,11 @@ def report(run_dir: str | Path, out: str | Path | None = None, gif: bool = True)
     """Write every figure and table of a run; returns the paths written."""
     run_dir = Path(run_dir)
     exp, hist, meta = rundir.load(run_dir)
-    out = Path(out) if out else run_dir / "report"
-    out.mkdir(parents=True, exist_ok=True)
+    out = rundir.check_out(out if out else run_dir / "report")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise rundir.RunDirError(f"cannot create {out}: {e.strerror or e}") from None
     done = int(hist["epochs_done"])
     summary, tests = statistics(exp, hist)
     _write_csv(out / "stats.csv", summary, ["n", "encoding", "bias", "replicas", "median"])

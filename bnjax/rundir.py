@@ -164,17 +164,24 @@ class Lock:
 
 
 # ----------------------------------------------------------------------------- create / open
-def prepare_new(out: str | Path) -> Path:
-    """Check that `out` can hold a new run: refuses "", a path under a file, an
-    unwritable place, and any non-empty directory (never overwrite a user's files)."""
-    if str(out).strip() == "":
-        raise RunDirError("--out is empty: give the directory the run should create")
+def check_out(out: str | Path) -> Path:
+    """`out` as a Path, refused (RunDirError naming --out) when it or the nearest of its
+    existing parents is a file: every command that writes a directory checks this first."""
     out = Path(out)
     for parent in [out, *out.parents]:
         if parent.exists() and not parent.is_dir():
             raise RunDirError(f"--out {out}: {parent} is a file, not a directory")
         if parent.exists():
             break
+    return out
+
+
+def prepare_new(out: str | Path) -> Path:
+    """Check that `out` can hold a new run: refuses "", a path under a file, an
+    unwritable place, and any non-empty directory (never overwrite a user's files)."""
+    if str(out).strip() == "":
+        raise RunDirError("--out is empty: give the directory the run should create")
+    out = check_out(out)
     if out.exists():
         entries = [p.name for p in out.iterdir() if p.name != LOCK]  # a lock alone: Lock decides
         if (out / "metadata.json").exists() or (out / "config.toml").exists():

@@ -245,6 +245,38 @@ def test_what_is_not_a_run_or_has_nothing_yet_is_named(done, tmp_path):
     assert r.returncode == 2 and r.stderr.strip().endswith(f"{tmp_path / 'missing'} is not a directory"), r.stderr
 
 
+def test_every_command_names_an_out_that_is_a_file_before_any_work(done, tmp_path, monkeypatch):
+    """report, export and analyse refuse an --out that is (or lies under) a file, naming
+    it as `run` does, instead of failing half-way with an OSError; a write that fails in
+    export (here: permission denied) is named with its path."""
+    import errno
+
+    from bnjax import export
+    from bnjax.analyse import analyse_run
+    from bnjax.report import report
+
+    f = tmp_path / "afile"
+    f.write_text("x")
+    for out in (f, f / "sub"):
+        message = rf"^--out {out}: {f} is a file, not a directory$"
+        with pytest.raises(rundir.RunDirError, match=message):
+            report(done, out)
+        with pytest.raises(rundir.RunDirError, match=message):
+            export.export_run(done, [0], out)
+        with pytest.raises(rundir.RunDirError, match=message):
+            analyse_run(done, out, trials=26)  # enough samples: the --out check is reached
+    assert f.read_text() == "x"
+    r = bnjax("export", str(done), "--replica", "0", "--out", str(f))
+    assert r.returncode == 2 and r.stderr.strip() == f"bnjax export: error: --out {f}: {f} is a file, not a directory"
+
+    def denied(path, params):
+        raise PermissionError(errno.EACCES, "Permission denied", str(path))
+
+    monkeypatch.setattr(export, "save_robot", denied)
+    with pytest.raises(rundir.RunDirError, match=rf"^cannot write {tmp_path}/e/row0/robot.npz: Permission denied$"):
+        export.export_run(done, [0], tmp_path / "e")
+
+
 def test_checkpoint_of_another_config_is_refused(done, tmp_path):
     other = tmp_path / "other"
     assert bnjax("run", str(_config(tmp_path, bias="0.21", name="o.toml")), "--out", str(other),
