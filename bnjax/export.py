@@ -78,6 +78,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -1171,9 +1172,6 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     Raises ValueError for an unfinished run, a replica that does not exist, or an arena,
     mechanism or start pose the exporter cannot express (naming it), before any row is
     written."""
-    import dataclasses
-    import json
-
     from bnjax import grid, rundir
 
     run_dir = Path(run_dir)
@@ -1212,7 +1210,9 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
                 "nodes": np.asarray(start.nodes).tolist(), "coupling": np.asarray(params.coupling).tolist()}
         # robot.npz is the robot as exported: the experiment's noise level, not the run's
         saved = dataclasses.replace(params, noise=np.asarray(level, np.float32))
-        planned.append((Path(out) / f"row{row}", texts, info, saved))
+        d = Path(out) / f"row{row}"
+        _check_row_dir(d, json.loads(json.dumps(info)))
+        planned.append((d, texts, info, saved))
     for d, texts, info, params in planned:
         try:
             _write_texts(d, texts, log)
@@ -1221,6 +1221,37 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
         except OSError as e:
             raise rundir.RunDirError(f"cannot write {e.filename or d}: {e.strerror or e}") from None
     return [d for d, *_ in planned]
+
+
+def _check_row_dir(d: Path, info: dict) -> None:
+    """Refuse to write a row into a directory that holds anything but this same export
+    (an export of another row, trial, mode or noise, or other files: never overwrite a
+    user's files). The same export again is allowed, and keeps an ARGoS log there."""
+    from bnjax.rundir import RunDirError
+
+    if not d.exists():
+        return
+    if not d.is_dir():
+        raise RunDirError(f"--out {d.parent}: {d} is a file, not a directory")
+    ours = {EXPERIMENT_FILE, CONTROLLER_FILE, README_FILE, LOG_FILE, EXPORT_INFO, ROBOT_FILE}
+    foreign = sorted(p.name for p in d.iterdir() if p.name not in ours)
+    if foreign:
+        raise RunDirError(f"{d} holds other files ({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); "
+                          "export into another --out")
+    if not any(d.iterdir()):
+        return
+    try:
+        old = json.loads((d / EXPORT_INFO).read_text())
+    except (OSError, ValueError):
+        old = None
+    if not isinstance(old, dict):
+        raise RunDirError(f"{d} holds an export without a readable {EXPORT_INFO}; export into another --out")
+    asked = ("run", "row", "trial", "mode", "noise")  # what the command chose; the rest follows from it
+    differ = [k for k in asked if old.get(k) != info[k]] or [k for k in info if old.get(k) != info[k]]
+    if differ:
+        said = ", ".join(f"{k} = {old.get(k)!r} there, {info[k]!r} now" for k in differ[:3])
+        raise RunDirError(f"{d} holds another export ({said}{', ...' if len(differ) > 3 else ''}); "
+                          "export into another --out")
 
 
 def save_robot(path, params) -> None:
@@ -1264,9 +1295,6 @@ def comparison_rollout(export_dir, steps: int):
     """bnjax's rollout from the exported starting condition (at rest at the exported pose,
     the exported node values, no previous readings, the export's noise level), as ARGoS
     starts it: a `robot.Tick` record of `steps` ticks."""
-    import dataclasses
-    import json
-
     import jax
     import jax.numpy as jnp
 

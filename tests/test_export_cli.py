@@ -9,6 +9,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from bnjax.rundir import RunDirError
 from cli_helpers import bnjax
 
 pytest.importorskip("lupa")
@@ -154,3 +155,37 @@ def test_a_refused_row_writes_no_row(run, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="row refused by the test"):
         export.export_run(run, [0, 1], tmp_path / "x")
     assert len(calls) == 2 and not (tmp_path / "x").exists()
+
+
+def test_export_never_overwrites_another_export_or_a_users_files(run, tmp_path):
+    """The same export again is allowed (same bytes, and an ARGoS log already there is
+    kept); a directory that holds another export (another trial, mode or noise) or files
+    that are not an export's is refused, naming what differs, and nothing in it changes."""
+    from bnjax import export
+
+    out = tmp_path / "x"
+    d = export.export_run(run, [0], out)[0]
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    (d / export.LOG_FILE).write_text("an ARGoS log\n")
+    assert export.export_run(run, [0], out) == [d]
+    assert {p.name: p.read_bytes() for p in d.iterdir() if p.name != export.LOG_FILE} == before
+    assert (d / export.LOG_FILE).read_text() == "an ARGoS log\n"
+    with pytest.raises(RunDirError, match=rf"^{d} holds another export \(trial = 'best' there, 'last' now\); "
+                                          r"export into another --out$"):
+        export.export_run(run, [0], out, trial="last")
+    with pytest.raises(RunDirError, match=r"holds another export \(mode = 'fixed' there, 'adapt' now, noise = "
+                                          r"0\.0199.* there, 0\.0 now\)"):
+        export.export_run(run, [0], out, mode="adapt", noise=0.0)
+    (d / "notes.txt").write_text("mine")
+    with pytest.raises(RunDirError, match=rf"^{d} holds other files \(notes.txt\); export into another --out$"):
+        export.export_run(run, [0], out)
+    (d / "notes.txt").unlink()
+    (d / export.EXPORT_INFO).unlink()
+    with pytest.raises(RunDirError, match="holds an export without a readable export.json"):
+        export.export_run(run, [0], out)
+    assert {p.name: p.read_bytes() for p in d.iterdir() if p.name != export.LOG_FILE} == {
+        k: v for k, v in before.items() if k != export.EXPORT_INFO}
+    # rows are checked before any is written: row 1 is not written when row 0 is refused
+    with pytest.raises(RunDirError):
+        export.export_run(run, [1, 0], out)
+    assert not (out / "row1").exists()
