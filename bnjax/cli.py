@@ -87,6 +87,7 @@ def _pending_stop():
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="bnjax", description=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"bnjax {_versions()}")
     sub = parser.add_subparsers(dest="command", required=True)
     p_run = sub.add_parser("run", help="run an experiment from a TOML config")
     p_run.add_argument("config", help="TOML config (see configs/)")
@@ -259,6 +260,21 @@ def main(argv=None) -> int:
         if run is not None:
             run.close()
     return 0
+
+
+def _versions() -> str:
+    """'0.1.0 (JAX 0.10.2, jaxlib 0.10.2)': what a bug report needs, without importing JAX."""
+    from importlib import metadata
+
+    from bnjax import __version__
+
+    def v(name):
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    return f"{__version__} (JAX {v('jax')}, jaxlib {v('jaxlib')})"
 
 
 def _who() -> str:

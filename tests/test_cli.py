@@ -218,3 +218,16 @@ def test_resume_on_another_device_count(uninterrupted, tmp_path):
     a, b = run_arrays(full), run_arrays(run)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_version_names_bnjax_jax_and_jaxlib(capsys):
+    import jax
+    import jaxlib
+
+    import bnjax
+    from bnjax import cli
+
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out == f"bnjax {bnjax.__version__} (JAX {jax.__version__}, jaxlib {jaxlib.__version__})\n"
