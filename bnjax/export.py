@@ -1320,7 +1320,21 @@ def import_log(export_dir, log_path=None) -> Comparison:
     """Compare the log the exported controller wrote in ARGoS with bnjax's rollout from
     the same starting condition, tick by tick (see `compare`)."""
     d = Path(export_dir)
-    log = read_log(Path(log_path) if log_path else d / LOG_FILE)
+    if not (d / EXPORT_INFO).is_file():
+        rows = sorted(p.parent.name for p in d.glob(f"row*/{EXPORT_INFO}")) if d.is_dir() else []
+        which = (f"it holds the exports {', '.join(rows[:5])}"
+                 f"{', ...' if len(rows) > 5 else ''}: give one of them" if rows
+                 else "give a row directory that `bnjax export` wrote, e.g. OUT/row12")
+        raise ValueError(f"{d} is not a bnjax export directory (no {EXPORT_INFO}); {which}")
+    if log_path is not None:
+        if not Path(log_path).is_file():
+            raise ValueError(f"--log {log_path}: no such file")
+        log = read_log(Path(log_path))
+    elif not (d / LOG_FILE).is_file():
+        raise ValueError(f"{d / LOG_FILE} does not exist: run the export in ARGoS first (cd {d} && argos3 -c "
+                         f"{EXPERIMENT_FILE} writes it), or give the log with --log")
+    else:
+        log = read_log(d / LOG_FILE)
     steps = int(np.asarray(log["step"]).max()) + 1
     rec, info = comparison_rollout(d, steps)
     return compare(log, rec)

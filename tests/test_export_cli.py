@@ -189,3 +189,24 @@ def test_export_never_overwrites_another_export_or_a_users_files(run, tmp_path):
     with pytest.raises(RunDirError):
         export.export_run(run, [1, 0], out)
     assert not (out / "row1").exists()
+
+
+def test_import_log_names_a_missing_export_or_log(run, tmp_path):
+    """import-log before ARGoS has run, on the export's parent directory, on a missing
+    path and with a missing --log: each is named with what to do, before any rollout."""
+    from bnjax import export
+
+    d = export.export_run(run, [2], tmp_path / "x")[0]
+    with pytest.raises(ValueError, match=rf"^{d}/bn_log.csv does not exist: run the export in ARGoS first "
+                                         rf"\(cd {d} && argos3 -c experiment.argos writes it\), or give the log "
+                                         r"with --log$"):
+        export.import_log(d)
+    with pytest.raises(ValueError, match=rf"^{tmp_path}/x is not a bnjax export directory \(no export.json\); it "
+                                         r"holds the exports row2: give one of them$"):
+        export.import_log(tmp_path / "x")
+    with pytest.raises(ValueError, match=r"no export.json\); give a row directory that `bnjax export` wrote"):
+        export.import_log(tmp_path / "missing")
+    with pytest.raises(ValueError, match=rf"^--log {tmp_path}/no.csv: no such file$"):
+        export.import_log(d, tmp_path / "no.csv")
+    r = bnjax("import-log", str(d))
+    assert r.returncode == 2 and "bn_log.csv does not exist: run the export in ARGoS first" in r.stderr
