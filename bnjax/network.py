@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import zipfile
 from pathlib import Path
 
 import jax
@@ -276,6 +277,9 @@ def save_network(net: BooleanNetwork, path: str | Path) -> None:
 
     Raises ValueError for a path that is a directory or whose suffix is neither .npz nor
     .json (numpy would silently append .npz)."""
+    if not isinstance(net, BooleanNetwork):
+        raise TypeError(f"save_network(net, path): net must be a BooleanNetwork, got {type(net).__name__} "
+                        "(the network comes first, then the path)")
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"save_network: {path} is a directory; give a file name ending in .npz or .json")
@@ -293,13 +297,30 @@ def save_network(net: BooleanNetwork, path: str | Path) -> None:
 
 
 def load_network(path: str | Path) -> BooleanNetwork:
-    """Read a network written by `save_network` (.npz or .json)."""
+    """Read a network written by `save_network` (.npz or .json).
+
+    Raises FileNotFoundError for a missing file and ValueError for a file that is not a
+    network `save_network` wrote (naming what it holds)."""
     path = Path(path)
-    if path.suffix == ".json":
-        data = json.loads(path.read_text())
-    else:
-        with np.load(path) as f:
-            data = {k: f[k] for k in f.files}
+    if path.suffix not in (".npz", ".json"):
+        raise ValueError(f"load_network: {path} must end in .npz or .json (got {path.suffix or 'no suffix'!r})")
+    if not path.is_file():
+        raise FileNotFoundError(f"load_network: {path} does not exist or is not a file")
+    if path.suffix == ".npz" and not zipfile.is_zipfile(path):
+        raise ValueError(f"load_network: {path} is not a network file written by save_network (not an .npz archive)")
+    try:
+        if path.suffix == ".json":
+            data = json.loads(path.read_text())
+        else:
+            with np.load(path, allow_pickle=False) as f:
+                data = {k: f[k] for k in f.files}
+    except (ValueError, OSError, EOFError) as e:  # not JSON, a damaged archive, or object arrays
+        raise ValueError(f"load_network: {path} is not a network file written by save_network ({e})") from None
+    missing = [k for k in ("inputs", "tables", "outputs") if not isinstance(data, dict) or k not in data]
+    if missing:
+        held = sorted(data) if isinstance(data, dict) else type(data).__name__
+        raise ValueError(f"load_network: {path} is not a network file written by save_network (no "
+                         f"{', '.join(missing)}; it holds {held})")
     return BooleanNetwork.from_arrays(np.asarray(data["inputs"]), np.asarray(data["tables"]), np.asarray(data["outputs"]))
 
 

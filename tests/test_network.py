@@ -124,6 +124,32 @@ def test_save_load_roundtrip(tmp_path, suffix):
         assert np.array_equal(a, b)
 
 
+def test_load_network_names_a_file_that_is_not_a_network(tmp_path):
+    """Each wrong file is refused by name with what it is, not numpy's KeyError or its
+    pickle advice; the arguments of save_network in the wrong order are named too."""
+    net = bn.random_network(jax.random.key(1), 10, 0.5)
+    with pytest.raises(FileNotFoundError, match=r"net.npz does not exist"):
+        bn.load_network(tmp_path / "net.npz")
+    with pytest.raises(ValueError, match=r"net.csv must end in .npz or .json \(got '.csv'\)"):
+        bn.load_network(tmp_path / "net.csv")
+    (tmp_path / "text.npz").write_text("not a zip")
+    with pytest.raises(ValueError, match=r"text.npz is not a network file written by save_network \(not an .npz"):
+        bn.load_network(tmp_path / "text.npz")
+    np.savez(tmp_path / "other.npz", fitness=np.zeros(3), inputs=np.zeros((10, 3)))
+    with pytest.raises(ValueError, match=r"other.npz is not a network file .*\(no tables, outputs; it holds "
+                                         r"\['fitness', 'inputs'\]\)"):
+        bn.load_network(tmp_path / "other.npz")
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match=r"list.json is not a network file .*\(no inputs, tables, outputs; it "
+                                         r"holds list\)"):
+        bn.load_network(tmp_path / "list.json")
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(ValueError, match=r"bad.json is not a network file written by save_network \(Expecting"):
+        bn.load_network(tmp_path / "bad.json")
+    with pytest.raises(TypeError, match=r"net must be a BooleanNetwork, got PosixPath \(the network comes first"):
+        bn.save_network(tmp_path / "net.npz", net)
+
+
 def test_to_bnet():
     inputs = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
     tables = np.zeros((4, 8), int)
