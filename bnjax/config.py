@@ -348,7 +348,10 @@ class Experiment:
             if k in ("replicas", "seed", "name"):
                 d["experiment"][k] = v
             else:
-                table, key = k.split("__")
+                table, sep, key = k.partition("__")
+                if not sep or not table or not key or "__" in key:
+                    raise ConfigError(f"replace({k}=...): give a field as table__field (e.g. network__bias for "
+                                      "network.bias), or replicas=, seed=, name=")
                 d.setdefault(table, {})[key] = v
         return from_dict(d)
 

@@ -156,6 +156,18 @@ def test_a_config_is_a_table_and_load_may_override_the_replicas(tmp_path):
     assert cfg.load(f).replicas == 7 and cfg.load(f, replicas=3).replicas == 3
 
 
+def test_replace_takes_table__field_and_names_a_malformed_name():
+    exp = cfg.from_dict(copy.deepcopy(GOOD))
+    assert exp.replace(network__bias=0.3, seed=9).cells()[0]["network.bias"] == pytest.approx(0.3)
+    for name in ("networkbias", "network__bias__x", "__bias", "network__"):
+        with pytest.raises(cfg.ConfigError, match=rf"^replace\({name}=\.\.\.\): give a field as table__field "
+                                                  r"\(e\.g\. network__bias for network\.bias\), or replicas=, "
+                                                  r"seed=, name=$"):
+            exp.replace(**{name: 0.3})
+    with pytest.raises(cfg.ConfigError, match=r"network.bais: unknown key; allowed keys: \['bias'"):
+        exp.replace(network__bais=0.3)
+
+
 def test_identity_coupling_needs_room_for_outputs():
     d = {"experiment": {"preset": "authors"}, "network": {"n": 10}}
     with pytest.raises(cfg.ConfigError, match=r"network.n = 10.*'identity' feeds nodes 0..23 and needs n >= 26"):
