@@ -369,12 +369,27 @@ def _move_and_sense(params: Params, state: State, widx, inputs_t, bot: FootBot, 
     return new, r
 
 
+def check_shapes(params: Params, state: State) -> None:
+    """Raise ValueError when a state does not belong to the params' robot: its node count
+    against the network's n, its sensor bits against the coupling's S. Shapes are static,
+    so this costs nothing under jit or vmap (it runs once, while tracing)."""
+    n, s = params.network.inputs.shape[-2], params.coupling.shape[-1]
+    if state.nodes.shape[-1:] != (n,):
+        raise ValueError(f"state.nodes has shape {state.nodes.shape}, but params.network has n = {n} nodes; "
+                         f"make the state for this network (init_state(key, {n}, ...))")
+    if state.bits.shape[-1:] != (s,):
+        raise ValueError(f"state.bits has shape {state.bits.shape}, but params.coupling feeds {s} sensors; "
+                         f"make the state with num_sensors = {s}")
+
+
 def tick(params: Params, state: State, widx: jax.Array | None = None, bot: FootBot = FOOTBOT,
          inputs_t: jax.Array | None = None):
     """One control tick (see module doc). Returns (state, Tick).
 
     widx, inputs_t: `write_index(params.coupling, n)` and `network.planar_inputs(
-    params.network)` when a loop has computed them once (as `rollout` does)."""
+    params.network)` when a loop has computed them once (as `rollout` does).
+    Raises ValueError (while tracing) for a state of another network size or sensor count."""
+    check_shapes(params, state)
     if widx is None:
         widx = write_index(params.coupling, state.nodes.shape[0])
     new, r = _move_and_sense(params, state, widx, inputs_t, bot)
@@ -452,6 +467,7 @@ def _rollout_jit(params, state, ticks, record, bot):
 
 
 def _rollout(params: Params, state: State, ticks: int, record: bool = False, bot: FootBot = FOOTBOT):
+    check_shapes(params, state)
     widx = write_index(params.coupling, state.nodes.shape[0])
     inputs_t = bn.planar_inputs(params.network)  # once per rollout, not per tick
 

@@ -31,6 +31,25 @@ def test_rollout_ticks(ticks):
         robot.rollout(params(), STATE, ticks)
 
 
+@pytest.mark.parametrize("state,message", [
+    (robot.init_state(jax.random.key(1), 30), r"^state.nodes has shape \(30,\), but params.network has n = 40 nodes; "
+                                               r"make the state for this network \(init_state\(key, 40, ...\)\)"),
+    (robot.init_state(jax.random.key(1), 40, num_sensors=12), r"^state.bits has shape \(12,\), but "
+                                                             r"params.coupling feeds 24 sensors"),
+])
+def test_a_state_of_another_robot_is_named_in_every_entry_point(state, message):
+    """rollout, tick (even jitted) and trial (inside the user's vmap) refuse a state made
+    for another network size or sensor count while tracing, not with XLA's broadcasting
+    error."""
+    with pytest.raises(ValueError, match=message):
+        robot.rollout(params(), state, 5)
+    with pytest.raises(ValueError, match=message):
+        jax.jit(robot.tick)(params(), state)
+    two = jax.tree.map(lambda x: jnp.stack([x, x]), state)
+    with pytest.raises(ValueError, match=message):
+        jax.vmap(lambda s: robot.trial(params(), s, 5))(two)
+
+
 @pytest.mark.parametrize("coupling,message", [
     (np.arange(24) + 0.5, r"coupling has dtype float64: must be integers"),
     (np.arange(23), r"coupling has shape \(23,\): must be \(24,\)"),
