@@ -31,6 +31,7 @@ import csv
 import io
 import json
 import math
+import shlex
 import time
 import warnings
 from functools import partial
@@ -430,7 +431,7 @@ def check_finished(run_dir: Path, meta: dict) -> None:
     """The check `bnjax export` makes: metadata says finished and final.npz exists."""
     if meta.get("status") != "finished" or not (run_dir / "final.npz").exists():
         raise ValueError(f"{run_dir}: the run is not finished (status {meta.get('status')!r}); finish it with "
-                         f"`bnjax resume {run_dir}` before analysing")
+                         f"`bnjax resume {shlex.quote(str(run_dir))}` before analysing")
 
 
 def check_one_robot(exp, what: str) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import signal
 import sys
 import time
@@ -211,7 +212,7 @@ def main(argv=None) -> int:
             _, hist, _ = rundir.load(args.dir)
             rows = export.pick_rows(hist, args.replica)
             for d in export.export_run(args.dir, rows, args.out, trial=args.trial, mode=args.mode, noise=args.noise):
-                print(f"wrote {d}: experiment.argos, bn_controller.lua, README.md (run: cd {d} && argos3 -c "
+                print(f"wrote {d}: experiment.argos, bn_controller.lua, README.md (run: cd {shlex.quote(str(d))} && argos3 -c "
                       "experiment.argos)")
         elif args.command == "import-log":
             from bnjax import export
@@ -248,7 +249,7 @@ def main(argv=None) -> int:
         if run is not None:
             d = run.out
             print(f"bnjax {args.command}: {what} at epoch {run.epoch}/{run.grid.trials}; the last checkpoint is "
-                  f"intact: continue with `bnjax resume {d}`", file=sys.stderr)
+                  f"intact: continue with `bnjax resume {shlex.quote(str(d))}`", file=sys.stderr)
         else:
             print(f"bnjax {args.command}: {what}", file=sys.stderr)
         return code

@@ -80,6 +80,7 @@ import csv
 import dataclasses
 import json
 import math
+import shlex
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from decimal import Decimal
@@ -1179,7 +1180,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     rundir.check_out(out)
     if meta.get("status") != "finished" or not (run_dir / "final.npz").exists():
         raise ValueError(f"{run_dir}: the run is not finished (status {meta.get('status')!r}); finish it with "
-                         f"`bnjax resume {run_dir}` before exporting")
+                         f"`bnjax resume {shlex.quote(str(run_dir))}` before exporting")
     from bnjax.analyse import check_one_robot
 
     check_one_robot(exp, "export")
@@ -1331,7 +1332,7 @@ def import_log(export_dir, log_path=None) -> Comparison:
             raise ValueError(f"--log {log_path}: no such file")
         log = read_log(Path(log_path))
     elif not (d / LOG_FILE).is_file():
-        raise ValueError(f"{d / LOG_FILE} does not exist: run the export in ARGoS first (cd {d} && argos3 -c "
+        raise ValueError(f"{d / LOG_FILE} does not exist: run the export in ARGoS first (cd {shlex.quote(str(d))} && argos3 -c "
                          f"{EXPERIMENT_FILE} writes it), or give the log with --log")
     else:
         log = read_log(d / LOG_FILE)

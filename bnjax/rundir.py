@@ -33,6 +33,7 @@ import errno
 import json
 import os
 import platform
+import shlex
 import socket
 import sys
 from pathlib import Path
@@ -77,7 +78,7 @@ def write_atomic(path: Path, data: str | bytes) -> None:
 def disk_error(path: Path, e: OSError) -> RunDirError:
     if e.errno == errno.ENOSPC:
         return RunDirError(f"no space left on the device while writing {path}; free some space and run "
-                           f"`bnjax resume {path.parent}` (the last checkpoint is intact)")
+                           f"`bnjax resume {shlex.quote(str(path.parent))}` (the last checkpoint is intact)")
     return RunDirError(f"cannot write {path}: {e.strerror or e}")
 
 
@@ -185,7 +186,7 @@ def prepare_new(out: str | Path) -> Path:
     if out.exists():
         entries = [p.name for p in out.iterdir() if p.name != LOCK]  # a lock alone: Lock decides
         if (out / "metadata.json").exists() or (out / "config.toml").exists():
-            raise RunDirError(f"{out} already holds a run; use `bnjax resume {out}` or another --out")
+            raise RunDirError(f"{out} already holds a run; use `bnjax resume {shlex.quote(str(out))}` or another --out")
         if entries:
             raise RunDirError(f"{out} is not empty ({', '.join(sorted(entries)[:5])}"
                               f"{', ...' if len(entries) > 5 else ''}); a run needs a new or empty directory")

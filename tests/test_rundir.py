@@ -84,6 +84,16 @@ def test_run_refuses_foreign_and_used_directories(done, tmp_path):
     assert r.returncode == 2 and "is a file, not a directory" in r.stderr
 
 
+def test_suggested_commands_quote_their_paths(tmp_path):
+    """A path with a space is quoted in the command a message suggests, so it can be
+    pasted into a shell as it is."""
+    spaced = tmp_path / "my runs" / "run 1"
+    spaced.mkdir(parents=True)
+    (spaced / "config.toml").write_text("")
+    with pytest.raises(rundir.RunDirError, match=rf"already holds a run; use `bnjax resume '{spaced}'` or another"):
+        rundir.prepare_new(spaced)
+
+
 def test_lock_refuses_a_second_process_and_stale_locks_are_taken_over(done, tmp_path):
     run = tmp_path / "locked"
     shutil.copytree(done, run)
