@@ -36,6 +36,8 @@ import platform
 import shlex
 import socket
 import sys
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -391,6 +393,28 @@ def _savez(path: Path, arrays: dict) -> None:
         raise disk_error(path, e) from None
 
 
+#: What reading a damaged .npz raises (a truncated archive, a bad CRC, a bad header).
+NPZ_DAMAGE = (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error)
+
+
+def damaged(path: Path, why) -> RunDirError:
+    """The error for a run's damaged history.npz or final.npz, with the repair: `bnjax
+    resume` writes both again from the last checkpoint (a finished run's too)."""
+    return RunDirError(f"{path} is damaged ({why}); `bnjax resume {shlex.quote(str(path.parent))}` writes it again "
+                       "from the last checkpoint")
+
+
+def open_npz(path: Path):
+    """np.load of a run's history.npz or final.npz (no pickles), or `damaged`'s error;
+    reads of its arrays may raise NPZ_DAMAGE too (the archive is read lazily)."""
+    if not zipfile.is_zipfile(path):
+        raise damaged(path, "not an .npz archive")
+    try:
+        return np.load(path, allow_pickle=False)
+    except NPZ_DAMAGE as e:
+        raise damaged(path, e) from None
+
+
 def load(out: str | Path) -> tuple[cfg.Experiment, dict, dict]:
     """(experiment, history dict, metadata) of a finished or partial run.
 
@@ -398,8 +422,11 @@ def load(out: str | Path) -> tuple[cfg.Experiment, dict, dict]:
     out = Path(out)
     exp, meta = read_experiment(out)
     if (out / "history.npz").exists():
-        with np.load(out / "history.npz", allow_pickle=False) as f:
-            return exp, {k: f[k] for k in f.files}, meta
+        with open_npz(out / "history.npz") as f:
+            try:
+                return exp, {k: f[k] for k in f.files}, meta
+            except NPZ_DAMAGE as e:
+                raise damaged(out / "history.npz", e) from None
     from bnjax.runner import Run
 
     run = Run.open(out, lock=False, allow_jax_change=True)  # reading what is stored, not continuing it
@@ -452,13 +479,16 @@ def replay_start(out: str | Path, exp: cfg.Experiment, hist: dict, row: int, whi
     if which == "first":
         return apply(params, life.candidate, program.protocol), life.sim, program.protocol.ticks, 0
     prefix = "top" if which == "best" else "last"
-    with np.load(Path(out) / "final.npz") as f:
+    with open_npz(Path(out) / "final.npz") as f:
         def fill(field, like):
             leaves = jax.tree_util.tree_flatten_with_path(like)[0]
             vals = [jnp.asarray(f[f"p{p}/{field}{jax.tree_util.keystr(path)}"][i]) for path, _ in leaves]
             return jax.tree.unflatten(jax.tree.structure(like), vals)
 
-        start = fill(f"{prefix}_start", life.sim)
-        genome = fill(f"{prefix}_candidate", life.candidate)
-        epoch = int(f[f"p{p}/top_epoch"][i]) if which == "best" else int(hist["epochs_done"]) - 1
+        try:
+            start = fill(f"{prefix}_start", life.sim)
+            genome = fill(f"{prefix}_candidate", life.candidate)
+            epoch = int(f[f"p{p}/top_epoch"][i]) if which == "best" else int(hist["epochs_done"]) - 1
+        except NPZ_DAMAGE as e:
+            raise damaged(Path(out) / "final.npz", e) from None
     return apply(params, genome, program.protocol), start, program.protocol.ticks, epoch

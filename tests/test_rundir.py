@@ -287,6 +287,41 @@ def test_every_command_names_an_out_that_is_a_file_before_any_work(done, tmp_pat
         export.export_run(done, [0], tmp_path / "e")
 
 
+def test_a_damaged_history_or_final_is_named_and_resume_repairs_it(done, tmp_path):
+    """history.npz that is not an archive, or final.npz with bytes flipped inside a
+    member: the readers (report, export, analyse) name the file and the repair instead of
+    numpy's pickle advice or a zlib error, and `resume` of the finished run writes both
+    again from its last checkpoint, equal to what they were."""
+    from bnjax.runner import Run
+
+    run = tmp_path / "damaged"
+    shutil.copytree(done, run)
+    (run / "history.npz").write_text("garbage")
+    with pytest.raises(rundir.RunDirError, match=rf"^{run}/history.npz is damaged \(not an .npz archive\); "
+                                                 rf"`bnjax resume {run}` writes it again from the last checkpoint$"):
+        rundir.load(run)
+    b = bytearray((run / "final.npz").read_bytes())
+    b[len(b) // 2:len(b) // 2 + 64] = bytes(x ^ 0xFF for x in b[len(b) // 2:len(b) // 2 + 64])
+    (run / "final.npz").write_bytes(bytes(b))
+    r = Run.open(run)
+    try:
+        r.execute(progress=False)
+    finally:
+        r.close()
+    exp, hist, _ = rundir.load(run)
+    (run / "final.npz").write_bytes(bytes(b))
+    with pytest.raises(rundir.RunDirError, match=rf"^{run}/final.npz is damaged \(.*\); `bnjax resume {run}` "):
+        rundir.replay_start(run, exp, hist, 0, "best")
+    r = Run.open(run)
+    try:
+        r.execute(progress=False)
+    finally:
+        r.close()
+    a, b = run_arrays(done), run_arrays(run)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
 def test_checkpoint_of_another_config_is_refused(done, tmp_path):
     other = tmp_path / "other"
     assert bnjax("run", str(_config(tmp_path, bias="0.21", name="o.toml")), "--out", str(other),
