@@ -82,6 +82,7 @@ import json
 import math
 import shlex
 import xml.etree.ElementTree as ET
+import zipfile
 from collections.abc import Sequence
 from decimal import Decimal
 from pathlib import Path
@@ -954,27 +955,46 @@ def read_log(path) -> dict[str, np.ndarray]:
         first = fh.readline().strip()
         if not first.startswith("# bnjax-argos-log"):
             raise ValueError(f"{path}: not a bnjax ARGoS log (first line {first!r})")
-        version = int(first.split()[-1])
+        try:
+            version = int(first.split()[-1])
+        except ValueError:
+            raise ValueError(f"{path}: first line {first!r} ends without a log version") from None
         if version != LOG_VERSION:
             raise ValueError(f"{path}: log version {version}; this bnjax reads version {LOG_VERSION}")
-        meta_line = fh.readline().strip().lstrip("#").split()
+        second = fh.readline().strip()
+        meta_line = second.lstrip("#").split()
+        if not second.startswith("#") or any("=" not in kv for kv in meta_line):
+            raise ValueError(f"{path}, line 2: expected the settings as '# key=value ...', got {second!r}")
         meta = dict(kv.split("=", 1) for kv in meta_line)
         reader = csv.reader(fh)
-        header = next(reader)
+        header = next(reader, None)
         rows = list(reader)
+    stopped = "did the ARGoS run stop before its first step?"
+    if header is None:
+        raise ValueError(f"{path}: ends after its settings line, with no column header; {stopped}")
     col = {name: i for i, name in enumerate(header)}
     need = ["step", "x", "y", "heading", "wl", "wr", "f", "cl", "cr", "event", "trial", "trial_fitness",
             "best_fitness", "q", "coupling"] + [f"r{i}" for i in range(NUM_SENSORS)] + [f"b{i}" for i in range(NUM_SENSORS)]
     missing = [c for c in need if c not in col]
     if missing:
         raise ValueError(f"{path}: header lacks columns {missing}")
+    if not rows:
+        raise ValueError(f"{path}: holds no steps, only its header; {stopped}")
     for ln, r in enumerate(rows, start=4):
         if len(r) != len(header):
             raise ValueError(f"{path}, line {ln}: {len(r)} fields, expected {len(header)}")
 
+    def number(text, name, ln, kind=float):
+        try:
+            return kind(text)
+        except ValueError:
+            raise ValueError(f"{path}, line {ln}: {name} = {text!r} is not {'an integer' if kind is int else 'a number'}"
+                             ) from None
+
     def column(names, dtype):
         idx = [col[c] for c in names]
-        a = np.array([[float(r[i]) for i in idx] for r in rows], np.float64).reshape(len(rows), len(idx))
+        a = np.array([[number(r[i], c, ln) for c, i in zip(names, idx)] for ln, r in enumerate(rows, start=4)],
+                     np.float64).reshape(len(rows), len(idx))
         return a.astype(dtype)
 
     out: dict[str, np.ndarray] = {
@@ -987,23 +1007,34 @@ def read_log(path) -> dict[str, np.ndarray]:
         "fitness": column(["f"], np.float64)[:, 0],
         "command": column(["cl", "cr"], np.uint8),
     }
-    ev = [r for r in rows if r[col["event"]]]
-    out["event_step"] = np.array([int(r[col["step"]]) for r in ev], np.int64)
-    out["event"] = np.array([r[col["event"]] for r in ev], dtype=str)
-    out["trial"] = np.array([int(r[col["trial"]]) for r in ev], np.int64)
-    out["trial_fitness"] = np.array([float(r[col["trial_fitness"]]) for r in ev], np.float64)
-    out["best_fitness"] = np.array([float(r[col["best_fitness"]]) if r[col["best_fitness"]] else np.nan for r in ev],
-                                   np.float64)
-    out["q"] = np.array([int(r[col["q"]]) if r[col["q"]] else -1 for r in ev], np.int64)
-    out["coupling"] = np.array([[int(v) for v in r[col["coupling"]].split()] for r in ev], np.int64
-                               ).reshape(len(ev), NUM_SENSORS)
+    ev = [(ln, r) for ln, r in enumerate(rows, start=4) if r[col["event"]]]
+
+    def field(name, kind, empty=None):
+        return [number(r[col[name]], name, ln, kind) if r[col[name]] or empty is None else empty for ln, r in ev]
+
+    out["event_step"] = np.array(field("step", int), np.int64)
+    out["event"] = np.array([r[col["event"]] for _, r in ev], dtype=str)
+    out["trial"] = np.array(field("trial", int), np.int64)
+    out["trial_fitness"] = np.array(field("trial_fitness", float), np.float64)
+    out["best_fitness"] = np.array(field("best_fitness", float, np.nan), np.float64)
+    out["q"] = np.array(field("q", int, -1), np.int64)
+    couplings = []
+    for ln, r in ev:
+        c = [number(v, "coupling", ln, int) for v in r[col["coupling"]].split()]
+        if len(c) != NUM_SENSORS:
+            raise ValueError(f"{path}, line {ln}: coupling has {len(c)} entries, expected {NUM_SENSORS}")
+        couplings.append(c)
+    out["coupling"] = np.array(couplings, np.int64).reshape(len(ev), NUM_SENSORS)
+    missing = [k for k in ("n", "trial_ticks", "threshold", "saturation", "speed_cm_s") if k not in meta]
+    if missing:
+        raise ValueError(f"{path}, line 2: the settings lack {', '.join(missing)}")
     out["version"] = np.array(version)
     out["mode"] = np.array(meta.get("mode", ""))
     out["dual"] = np.array(meta.get("dual", "0") == "1")
     for k in ("n", "trial_ticks"):
-        out[k] = np.array(int(meta[k]))
+        out[k] = np.array(number(meta[k], k, 2, int))
     for k in ("threshold", "saturation", "speed_cm_s"):
-        out[k] = np.array(float(meta[k]))
+        out[k] = np.array(number(meta[k], k, 2))
     out["poses"] = np.array(meta.get("poses", "0") == "1")
     return out
 
@@ -1279,8 +1310,16 @@ def load_robot(path):
     from bnjax import robot
     from bnjax.arena import Arena
 
-    with np.load(path) as f:
-        a = {k: f[k] for k in f.files}
+    from bnjax.rundir import NPZ_DAMAGE
+
+    path = Path(path)
+    try:
+        if not zipfile.is_zipfile(path):
+            raise ValueError("not an .npz archive")
+        with np.load(path, allow_pickle=False) as f:
+            a = {k: f[k] for k in f.files}
+    except NPZ_DAMAGE as e:
+        raise ValueError(f"{path} is damaged ({e}); export the row again, into another --out") from None
     net = bn.BooleanNetwork(jnp.asarray(a["inputs"]), jnp.asarray(a["tables"]), jnp.asarray(a["outputs"]))
     arena = Arena(jnp.asarray(a["box_lo"]), jnp.asarray(a["box_hi"]), jnp.asarray(a["circle_centre"]),
                   jnp.asarray(a["circle_radius"]), cull_reach=float(a["cull"][0]), cull_boxes=int(a["cull"][1]))
@@ -1302,7 +1341,10 @@ def comparison_rollout(export_dir, steps: int):
     from bnjax import robot, rundir
 
     d = Path(export_dir)
-    info = json.loads((d / EXPORT_INFO).read_text())
+    try:
+        info = json.loads((d / EXPORT_INFO).read_text())
+    except ValueError as e:
+        raise ValueError(f"{d / EXPORT_INFO} is damaged ({e}); export the row again, into another --out") from None
     if (d / ROBOT_FILE).exists():
         params = load_robot(d / ROBOT_FILE)
     else:  # an export written before robot.npz existed: rebuild from its run

@@ -502,7 +502,32 @@ def test_a_log_that_is_not_bnjax_s_is_refused_naming_the_line(tmp_path):
              "columns": (f"# bnjax-argos-log {export.LOG_VERSION}\n# mode=fixed\nstep,x,y\n",
                          r"header lacks columns \['heading', 'wl'"),
              "short": (f"# bnjax-argos-log {export.LOG_VERSION}\n# mode=fixed\n{header}\n1,2,3\n",
-                       r"short.log, line 4: 3 fields, expected 63")}
+                       r"short.log, line 4: 3 fields, expected 63"),
+             "noversion": ("# bnjax-argos-log\n", r"first line '# bnjax-argos-log' ends without a log version"),
+             "settings": (f"# bnjax-argos-log {export.LOG_VERSION}\nmode fixed\n",
+                          r"settings.log, line 2: expected the settings as '# key=value ...', got 'mode fixed'"),
+             # ARGoS stopped (or was killed) before the controller wrote a step
+             "noheader": (f"# bnjax-argos-log {export.LOG_VERSION}\n# mode=fixed\n",
+                          r"ends after its settings line, with no column header; did the ARGoS run stop"),
+             "nosteps": (f"# bnjax-argos-log {export.LOG_VERSION}\n# mode=fixed\n{header}\n",
+                         r"nosteps.log: holds no steps, only its header; did the ARGoS run stop before its first")}
+    row = ["0"] * 63
+    row[9:15] = ["end", "1", "0.5", "", "", " ".join(["3"] * 24)]
+    good = f"# bnjax-argos-log {export.LOG_VERSION}\n# mode=fixed n=100 trial_ticks=10 threshold=0.1 " \
+           "saturation=1 speed_cm_s=5\n" + header + "\n"
+    bad_x, bad_c, bad_t = list(row), list(row), list(row)
+    bad_x[1] = "nan?"
+    bad_c[14] = "3 3"
+    bad_t[10] = "1.5"
+    cases.update({"number": (good + ",".join(bad_x) + "\n", r"number.log, line 4: x = 'nan\?' is not a number"),
+                  "coupling": (good + ",".join(bad_c) + "\n", r"coupling.log, line 4: coupling has 2 entries, "
+                                                               r"expected 24"),
+                  "trial": (good + ",".join(bad_t) + "\n", r"trial.log, line 4: trial = '1.5' is not an integer"),
+                  "lacks": (good.replace(" speed_cm_s=5", "") + ",".join(row) + "\n",
+                            r"lacks.log, line 2: the settings lack speed_cm_s")})
+    (tmp_path / "ok.log").write_text(good + ",".join(row) + "\n")
+    log = export.read_log(tmp_path / "ok.log")
+    assert log["coupling"].tolist() == [[3] * 24] and log["trial"].tolist() == [1] and int(log["n"]) == 100
     for name, (text, message) in cases.items():
         (tmp_path / f"{name}.log").write_text(text)
         with pytest.raises(ValueError, match=message):

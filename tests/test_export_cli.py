@@ -210,3 +210,16 @@ def test_import_log_names_a_missing_export_or_log(run, tmp_path):
         export.import_log(d, tmp_path / "no.csv")
     r = bnjax("import-log", str(d))
     assert r.returncode == 2 and "bn_log.csv does not exist: run the export in ARGoS first" in r.stderr
+    # a damaged robot.npz or export.json is named (the log is read first: a one-step log)
+    header = ("step,x,y,heading,wl,wr,f,cl,cr,event,trial,trial_fitness,best_fitness,q,coupling,"
+              + ",".join(f"r{i}" for i in range(24)) + "," + ",".join(f"b{i}" for i in range(24)))
+    (d / export.LOG_FILE).write_text(f"# bnjax-argos-log {export.LOG_VERSION}\n# mode=fixed n=30 trial_ticks=300 "
+                                     f"threshold=0.1 saturation=1 speed_cm_s=5\n{header}\n"
+                                     + ",".join(["1"] * 9 + [""] * 6 + ["0"] * 48) + "\n")
+    (d / export.ROBOT_FILE).write_text("x")
+    with pytest.raises(ValueError, match=rf"^{d}/robot.npz is damaged \(not an .npz archive\); export the row "
+                                         r"again, into another --out$"):
+        export.import_log(d)
+    (d / export.EXPORT_INFO).write_text("{")
+    with pytest.raises(ValueError, match=rf"^{d}/export.json is damaged \(Expecting"):
+        export.import_log(d)
