@@ -871,7 +871,11 @@ def _load_progress(out: Path, settings: dict) -> dict:
         state = json.loads(p.read_text())
     except ValueError as e:
         raise rundir.RunDirError(f"{p} is not valid JSON ({e}); delete it to start the analysis again") from None
-    old = state.get("settings", {})
+    if not (isinstance(state, dict) and all(isinstance(state.get(k), dict) for k in ("settings", "rows"))
+            and isinstance(state.setdefault("timings", {}), dict)):
+        raise rundir.RunDirError(f"{p} is not an analysis's progress (an object with settings and rows); "
+                                 "delete it to start the analysis again")
+    old = state["settings"]
     diff = [k for k in COMPARED if old.get(k) != settings.get(k)]
     diff += [k for k in COMPARED_IF_RECORDED if k in old and old[k] != settings.get(k)]
     if diff:

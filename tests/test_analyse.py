@@ -207,6 +207,12 @@ def test_resume_after_a_partial_run_gives_the_same_table(run, analysed, tmp_path
                                          + re.escape(f'"{rundir.xla_cpu_flags()}" now); rerun with the same '
                                                      "settings, JAX version and XLA_FLAGS")):
         analyse_run(run, d, **KW)
+    # a progress file that is not one (edited by hand) is named before any replay
+    for bad in ("[1]", '{"settings": 3, "rows": {}}', "{"):
+        (d / "progress.json").write_text(bad)
+        with pytest.raises(rundir.RunDirError, match=rf"^{d}/progress.json is not (an analysis's progress|valid "
+                                                     r"JSON).*; delete it to start the analysis again$"):
+            analyse_run(run, d, **KW)
     # an analysis from before the record (no "jax", no "xla_cpu_flags") continues
     older = {k: v for k, v in progress["settings"].items() if k not in ("jax", "xla_cpu_flags")}
     (d / "progress.json").write_text(json.dumps({**progress, "settings": older}))
