@@ -2,6 +2,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hst
 from scipy import stats
 
 from bnjax import network as bn
@@ -161,6 +163,29 @@ def test_to_bnet():
     assert text[1] == "x0, (x1 & x2 & !x3)"
     assert text[2] == "x1, 1"
     assert text[3] == "x2, 0"
+
+
+_net12 = jax.jit(lambda key, bias: bn.random_network(key, 12, bias))
+_update8 = jax.jit(jax.vmap(bn.update, in_axes=(None, 0)))
+
+
+@settings(max_examples=30, deadline=None)
+@given(hst.integers(0, 2**31 - 1), hst.floats(0.0, 1.0), hst.integers(0, 2**31 - 1))
+def test_bnet_text_computes_what_update_computes(seed, bias, state_seed):
+    """Read back as Boolean expressions (& and, | or, ! not, 0 / 1 constants), the
+    `.bnet` text of any network gives, for any state, the same next state as `update`."""
+    net = _net12(jax.random.key(seed), jnp.float32(bias))
+    lines = bn.to_bnet(net).splitlines()
+    assert lines[0] == "targets, factors" and len(lines) == 13
+    exprs = {}
+    for line in lines[1:]:
+        name, expr = line.split(", ", 1)
+        exprs[name] = compile(expr.replace("&", " and ").replace("|", " or ").replace("!", " not "), name, "eval")
+    x = np.random.default_rng(state_seed).integers(0, 2, (8, 12)).astype(np.uint8)
+    got = np.asarray(_update8(net, jnp.asarray(x)))
+    for s, nxt in zip(x, got):
+        env = {f"x{i}": bool(v) for i, v in enumerate(s)}
+        assert [int(bool(eval(exprs[f"x{i}"], {}, env))) for i in range(12)] == nxt.tolist()
 
 
 @pytest.mark.parametrize("k", [1, 2, 3, 4, 5])
