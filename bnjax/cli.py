@@ -17,7 +17,8 @@ commands:
                          DIR/config.toml, metadata.json, results.csv (one row per replica), history.npz,
                          final.npz. DIR must be new or empty.
   resume DIR             continue a killed or stopped run from its last readable checkpoint; the result is
-                         bit-identical to an uninterrupted run (a changed config is refused)
+                         bit-identical to an uninterrupted run (a changed config is refused); on a finished
+                         run it computes nothing and writes results.csv, history.npz and final.npz again
   export DIR --replica R --out D
                          an ARGoS experiment (.argos), a Lua controller embedding the robot (network,
                          coupling, node values; fixed or --mode adapt) and a README, per replica
@@ -202,7 +203,7 @@ def main(argv=None) -> int:
             run = Run.open(args.dir, restart=args.restart, allow_jax_change=args.allow_jax_change)
             if run.epoch >= run.grid.trials:
                 print(f"{_who()}{run.exp.name} is finished (epoch {run.epoch}/{run.grid.trials}): nothing is left to "
-                      "run; its results are written again from the last checkpoint")
+                      "run; its results are written from the last checkpoint")
             else:
                 print(f"{_who()}resuming {run.exp.name} at epoch {run.epoch}/{run.grid.trials}")
             run.execute(progress=not args.no_progress, pending_stop=_pending_stop)

@@ -1202,8 +1202,9 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     run's arena, for the run's experiment length. `noise`: the reading noise to give
     ARGoS (default: the run's; 0 makes `import-log` comparisons exact).
     Raises ValueError for an unfinished run, a replica that does not exist, or an arena,
-    mechanism or start pose the exporter cannot express (naming it), before any row is
-    written."""
+    mechanism or start pose the exporter cannot express (naming it), and RunDirError for
+    an --out that is a file or a row directory that holds another export or other files
+    (`_check_row_dir`), before any row is written; RunDirError for a write that fails."""
     from bnjax import grid, rundir
 
     run_dir = Path(run_dir)
@@ -1256,9 +1257,12 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
 
 
 def _check_row_dir(d: Path, info: dict) -> None:
-    """Refuse to write a row into a directory that holds anything but this same export
-    (an export of another row, trial, mode or noise, or other files: never overwrite a
-    user's files). The same export again is allowed, and keeps an ARGoS log there."""
+    """Refuse to write a row into a directory that holds anything but this same robot's
+    export (another row, trial, mode or noise; an incomplete export; other files: never
+    overwrite a user's files). The same export again is allowed, from the run at any path
+    (it is compared by what it exports, not where the run lies) and with the noise equal
+    in float32; it keeps an ARGoS log there. Fields an older export did not record are
+    not compared."""
     from bnjax.rundir import RunDirError
 
     if not d.exists():
@@ -1277,13 +1281,26 @@ def _check_row_dir(d: Path, info: dict) -> None:
     except (OSError, ValueError):
         old = None
     if not isinstance(old, dict):
-        raise RunDirError(f"{d} holds an export without a readable {EXPORT_INFO}; export into another --out")
-    asked = ("run", "row", "trial", "mode", "noise")  # what the command chose; the rest follows from it
-    differ = [k for k in asked if old.get(k) != info[k]] or [k for k in info if old.get(k) != info[k]]
+        raise RunDirError(f"{d} holds an incomplete export (no readable {EXPORT_INFO}); delete it, or export into "
+                          "another --out")
+
+    def same(k):
+        if k == "noise":
+            return isinstance(old[k], (int, float)) and np.float32(old[k]) == np.float32(info[k])
+        return old[k] == info[k]
+
+    asked = ["row", "trial", "mode", "noise"]  # what the command chose: named alone when they differ
+    rest = [k for k in info if k not in asked and k != "run"]  # what follows from it (another run's robot)
+    differ = [k for k in asked if k in old and not same(k)] or [k for k in rest if k in old and not same(k)]
     if differ:
-        said = ", ".join(f"{k} = {old.get(k)!r} there, {info[k]!r} now" for k in differ[:3])
+        said = ", ".join(f"{k} = {old[k]!r} there, {info[k]!r} now" for k in differ[:3])
         raise RunDirError(f"{d} holds another export ({said}{', ...' if len(differ) > 3 else ''}); "
                           "export into another --out")
+
+
+#: The arrays of a robot.npz (`save_robot`).
+ROBOT_KEYS = ("inputs", "tables", "outputs", "box_lo", "box_hi", "circle_centre", "circle_radius", "coupling", "dual",
+              "noise", "saturation", "threshold", "wheel_speed", "cull")
 
 
 def save_robot(path, params) -> None:
@@ -1319,7 +1336,10 @@ def load_robot(path):
         with np.load(path, allow_pickle=False) as f:
             a = {k: f[k] for k in f.files}
     except NPZ_DAMAGE as e:
-        raise ValueError(f"{path} is damaged ({e}); export the row again, into another --out") from None
+        raise ValueError(f"{path} is damaged ({e}); export the row again (the same command writes it anew)") from None
+    missing = [k for k in ROBOT_KEYS if k not in a]
+    if missing:
+        raise ValueError(f"{path} is not a robot written by save_robot (no {', '.join(missing)})")
     net = bn.BooleanNetwork(jnp.asarray(a["inputs"]), jnp.asarray(a["tables"]), jnp.asarray(a["outputs"]))
     arena = Arena(jnp.asarray(a["box_lo"]), jnp.asarray(a["box_hi"]), jnp.asarray(a["circle_centre"]),
                   jnp.asarray(a["circle_radius"]), cull_reach=float(a["cull"][0]), cull_boxes=int(a["cull"][1]))
@@ -1341,10 +1361,15 @@ def comparison_rollout(export_dir, steps: int):
     from bnjax import robot, rundir
 
     d = Path(export_dir)
+    fix = "delete the directory and export the row again, or export into another --out"
     try:
         info = json.loads((d / EXPORT_INFO).read_text())
     except ValueError as e:
-        raise ValueError(f"{d / EXPORT_INFO} is damaged ({e}); export the row again, into another --out") from None
+        raise ValueError(f"{d / EXPORT_INFO} is damaged ({e}); {fix}") from None
+    missing = [k for k in ("run", "row", "trial", "n", "pose", "nodes", "noise")
+               if not isinstance(info, dict) or k not in info]
+    if missing:
+        raise ValueError(f"{d / EXPORT_INFO} is not an export's record (no {', '.join(missing)}); {fix}")
     if (d / ROBOT_FILE).exists():
         params = load_robot(d / ROBOT_FILE)
     else:  # an export written before robot.npz existed: rebuild from its run

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import zipfile
+import zlib
 from pathlib import Path
 
 import jax
@@ -314,7 +315,7 @@ def load_network(path: str | Path) -> BooleanNetwork:
         else:
             with np.load(path, allow_pickle=False) as f:
                 data = {k: f[k] for k in f.files}
-    except (ValueError, OSError, EOFError) as e:  # not JSON, a damaged archive, or object arrays
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:  # not JSON, damaged, or objects
         raise ValueError(f"load_network: {path} is not a network file written by save_network ({e})") from None
     missing = [k for k in ("inputs", "tables", "outputs") if not isinstance(data, dict) or k not in data]
     if missing:

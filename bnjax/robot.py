@@ -456,7 +456,8 @@ def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT) -> None:
 def trial(params: Params, state: State, ticks: int, bot: FootBot = FOOTBOT):
     """One trial for use inside a user's own jitted, vmapped code (an evolution strategy,
     a custom loop): (state after the trial, mean fitness float32[]). The same kernel as
-    `rollout` and the adaptation loop; no validation, no jit (the caller's)."""
+    `rollout` and the adaptation loop; no validation of values (only `check_shapes`, while
+    tracing), no jit (the caller's)."""
     state, f, _ = _rollout(params, state, ticks, False, bot)
     return state, f
 

@@ -407,6 +407,8 @@ def damaged(path: Path, why) -> RunDirError:
 def open_npz(path: Path):
     """np.load of a run's history.npz or final.npz (no pickles), or `damaged`'s error;
     reads of its arrays may raise NPZ_DAMAGE too (the archive is read lazily)."""
+    if not path.is_file():
+        raise damaged(path, "missing")
     if not zipfile.is_zipfile(path):
         raise damaged(path, "not an .npz archive")
     try:

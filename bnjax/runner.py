@@ -209,6 +209,11 @@ class Run:
         primary = _primary()
         ck = Checkpoints(self.out / "checkpoints")
         meta = self.metadata()
+        was_finished = meta.get("status") == "finished" and g.epoch >= e_total  # resumed again: keeps its end time
+        if meta.get("status") == "finished" and g.epoch < e_total:  # recomputing (--restart, a checkpoint fallback)
+            meta.update(status="running", end_time=None)
+            if primary:
+                rundir.write_meta(self.out, meta)
         bar = tqdm(total=e_total, initial=g.epoch, unit="epoch", disable=not (progress and primary),
                    dynamic_ncols=True, desc=self.exp.name)
         t_start = time.perf_counter()
@@ -264,7 +269,7 @@ class Run:
         if primary:
             rundir.write_results(self.out, g)
             if g.epoch >= e_total:
-                if meta.get("status") != "finished":  # a finished run resumed again keeps its end time
+                if not was_finished:
                     meta.update(status="finished", end_time=rundir.now())
                 rundir.write_meta(self.out, meta)
 

@@ -170,6 +170,18 @@ def test_export_never_overwrites_another_export_or_a_users_files(run, tmp_path):
     assert export.export_run(run, [0], out) == [d]
     assert {p.name: p.read_bytes() for p in d.iterdir() if p.name != export.LOG_FILE} == before
     assert (d / export.LOG_FILE).read_text() == "an ARGoS log\n"
+    # the same robot from the run moved elsewhere, with the run's noise given as 0.02 (float32-equal to
+    # the default, float(float32(0.02))), over an export from before "physics" was recorded: allowed
+    import shutil
+
+    shutil.copytree(run, tmp_path / "moved", ignore=shutil.ignore_patterns(".lock"))
+    info = json.loads((d / export.EXPORT_INFO).read_text())
+    (d / export.EXPORT_INFO).write_text(json.dumps({k: v for k, v in info.items() if k != "physics"}))
+    assert export.export_run(tmp_path / "moved", [0], out, noise=0.02) == [d]
+    assert json.loads((d / export.EXPORT_INFO).read_text())["run"] == str(tmp_path / "moved")
+    assert (d / export.LOG_FILE).read_text() == "an ARGoS log\n"
+    export.export_run(run, [0], out)
+    assert {p.name: p.read_bytes() for p in d.iterdir() if p.name != export.LOG_FILE} == before
     with pytest.raises(RunDirError, match=rf"^{d} holds another export \(trial = 'best' there, 'last' now\); "
                                           r"export into another --out$"):
         export.export_run(run, [0], out, trial="last")
@@ -181,7 +193,7 @@ def test_export_never_overwrites_another_export_or_a_users_files(run, tmp_path):
         export.export_run(run, [0], out)
     (d / "notes.txt").unlink()
     (d / export.EXPORT_INFO).unlink()
-    with pytest.raises(RunDirError, match="holds an export without a readable export.json"):
+    with pytest.raises(RunDirError, match="holds an incomplete export \\(no readable export.json\\); delete it, or "):
         export.export_run(run, [0], out)
     assert {p.name: p.read_bytes() for p in d.iterdir() if p.name != export.LOG_FILE} == {
         k: v for k, v in before.items() if k != export.EXPORT_INFO}
@@ -218,8 +230,16 @@ def test_import_log_names_a_missing_export_or_log(run, tmp_path):
                                      + ",".join(["1"] * 9 + [""] * 6 + ["0"] * 48) + "\n")
     (d / export.ROBOT_FILE).write_text("x")
     with pytest.raises(ValueError, match=rf"^{d}/robot.npz is damaged \(not an .npz archive\); export the row "
-                                         r"again, into another --out$"):
+                                         r"again \(the same command writes it anew\)$"):
+        export.import_log(d)
+    np.savez(d / export.ROBOT_FILE, inputs=np.zeros(3))
+    with pytest.raises(ValueError, match=r"robot.npz is not a robot written by save_robot \(no tables, outputs, "):
         export.import_log(d)
     (d / export.EXPORT_INFO).write_text("{")
-    with pytest.raises(ValueError, match=rf"^{d}/export.json is damaged \(Expecting"):
+    with pytest.raises(ValueError, match=rf"^{d}/export.json is damaged \(Expecting.*\); delete the directory and "
+                                         r"export the row again, or export into another --out$"):
+        export.import_log(d)
+    (d / export.EXPORT_INFO).write_text('{"row": 2}')
+    with pytest.raises(ValueError, match=r"export.json is not an export's record \(no run, trial, n, pose, nodes, "
+                                         r"noise\); delete the directory"):
         export.import_log(d)

@@ -148,6 +148,13 @@ def test_load_network_names_a_file_that_is_not_a_network(tmp_path):
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(ValueError, match=r"bad.json is not a network file written by save_network \(Expecting"):
         bn.load_network(tmp_path / "bad.json")
+    bn.save_network(net, tmp_path / "flipped.npz")
+    b = bytearray((tmp_path / "flipped.npz").read_bytes())
+    i = b.index(b"\x93NUMPY", b.index(b"tables.npy"))  # the tables member's data
+    b[i + 130:i + 146] = bytes(x ^ 0xFF for x in b[i + 130:i + 146])  # past the 128-byte .npy header
+    (tmp_path / "flipped.npz").write_bytes(bytes(b))
+    with pytest.raises(ValueError, match=r"flipped.npz is not a network file written by save_network \(Bad CRC"):
+        bn.load_network(tmp_path / "flipped.npz")
     with pytest.raises(TypeError, match=r"net must be a BooleanNetwork, got PosixPath \(the network comes first"):
         bn.save_network(tmp_path / "net.npz", net)
 

@@ -287,6 +287,22 @@ def test_every_command_names_an_out_that_is_a_file_before_any_work(done, tmp_pat
         export.export_run(done, [0], tmp_path / "e")
 
 
+def flip_member(path, name) -> bytes:
+    """The bytes of the .npz at `path` with the last 16 data bytes of member `name`
+    inverted (its CRC no longer matches)."""
+    import zipfile
+
+    b = bytearray(Path(path).read_bytes())
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo(name)
+    local = info.header_offset
+    start = local + 30 + int.from_bytes(b[local + 26:local + 28], "little") + int.from_bytes(b[local + 28:local + 30],
+                                                                                             "little")
+    end = start + info.compress_size
+    b[end - 16:end] = bytes(x ^ 0xFF for x in b[end - 16:end])
+    return bytes(b)
+
+
 def test_a_damaged_history_or_final_is_named_and_resume_repairs_it(done, tmp_path):
     """history.npz that is not an archive, or final.npz with bytes flipped inside a
     member: the readers (report, export, analyse) name the file and the repair instead of
@@ -300,16 +316,15 @@ def test_a_damaged_history_or_final_is_named_and_resume_repairs_it(done, tmp_pat
     with pytest.raises(rundir.RunDirError, match=rf"^{run}/history.npz is damaged \(not an .npz archive\); "
                                                  rf"`bnjax resume {run}` writes it again from the last checkpoint$"):
         rundir.load(run)
-    b = bytearray((run / "final.npz").read_bytes())
-    b[len(b) // 2:len(b) // 2 + 64] = bytes(x ^ 0xFF for x in b[len(b) // 2:len(b) // 2 + 64])
-    (run / "final.npz").write_bytes(bytes(b))
+    b = flip_member(run / "final.npz", "p0/top_start.nodes.npy")  # read by replay_start(..., "best")
+    (run / "final.npz").write_bytes(b)
     r = Run.open(run)
     try:
         r.execute(progress=False)
     finally:
         r.close()
     exp, hist, _ = rundir.load(run)
-    (run / "final.npz").write_bytes(bytes(b))
+    (run / "final.npz").write_bytes(b)
     with pytest.raises(rundir.RunDirError, match=rf"^{run}/final.npz is damaged \(.*\); `bnjax resume {run}` "):
         rundir.replay_start(run, exp, hist, 0, "best")
     r = Run.open(run)
@@ -318,6 +333,35 @@ def test_a_damaged_history_or_final_is_named_and_resume_repairs_it(done, tmp_pat
     finally:
         r.close()
     a, b = run_arrays(done), run_arrays(run)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_a_finished_run_computed_again_is_running_until_it_finishes_again(done, tmp_path):
+    """`resume --restart` of a finished run whose checkpoints are gone computes it again:
+    meanwhile its metadata says running (so export and analyse refuse it), and when it is
+    done it is finished with a new end time and the same numbers."""
+    from bnjax.runner import Run
+
+    run = tmp_path / "again"
+    shutil.copytree(done, run)
+    shutil.rmtree(run / "checkpoints")
+    before = json.loads((run / "metadata.json").read_text())
+    r = Run.open(run, restart=True)
+    try:
+        r.execute(progress=False, stop_after=1)
+    finally:
+        r.close()
+    meta = json.loads((run / "metadata.json").read_text())
+    assert (meta["status"], meta["end_time"], meta["epochs_done"]) == ("running", None, 1)
+    r = Run.open(run)
+    try:
+        r.execute(progress=False)
+    finally:
+        r.close()
+    meta = json.loads((run / "metadata.json").read_text())
+    assert meta["status"] == "finished" and meta["end_time"] not in (None, before["end_time"])
+    a, b = run_arrays(done, csv=True), run_arrays(run, csv=True)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
