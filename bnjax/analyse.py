@@ -446,7 +446,8 @@ def check_one_robot(exp, what: str) -> None:
 
 def select_rows(hist: dict, rows) -> list[int]:
     """Sorted distinct history rows: None (all), a spec string as `bnjax export --replica`
-    takes ("3,7", "best:N,BIAS,ENC", "median:N,BIAS,ENC", or "all"), or integers."""
+    takes ("3,7", "0-9,20", "best:N,BIAS,ENC", "median:N,BIAS,ENC", "cell:N,BIAS,ENC", or
+    "all"), or integers."""
     from bnjax import export
 
     total = len(hist["n"])

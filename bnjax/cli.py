@@ -124,8 +124,9 @@ def main(argv=None) -> int:
     p_exp = sub.add_parser("export", help="export replicas of a finished run to ARGoS (.argos + Lua)")
     p_exp.add_argument("dir")
     p_exp.add_argument("--replica", required=True,
-                       help="history rows (0-based, as in results.csv: '12' or '3,7'), or 'best:N,BIAS,ENC' / "
-                            "'median:N,BIAS,ENC' for the best or median replica of a cell")
+                       help="history rows (0-based, as in results.csv: '12', '3,7' or ranges '0-9,20'), "
+                            "'best:N,BIAS,ENC' / 'median:N,BIAS,ENC' for the best or median replica of a cell, or "
+                            "'cell:N,BIAS,ENC' for all its replicas")
     p_exp.add_argument("--out", required=True, help="export directory (one subdirectory per replica)")
     p_exp.add_argument("--trial", choices=["best", "last"], default="best", help="which trial's robot to export")
     p_exp.add_argument("--mode", choices=["fixed", "adapt"], default="fixed",
@@ -143,7 +144,8 @@ def main(argv=None) -> int:
     p_an.add_argument("dir")
     p_an.add_argument("--out", default=None, help="where to write (default DIR/analysis); rerun to resume")
     p_an.add_argument("--rows", default=None,
-                      help="history rows ('3,7'), 'best:N,BIAS,ENC' or 'median:N,BIAS,ENC' (default: all)")
+                      help="history rows ('3,7' or ranges '0-9,20'), 'best:N,BIAS,ENC', 'median:N,BIAS,ENC' or "
+                           "'cell:N,BIAS,ENC' (all replicas of a cell) (default: all)")
     p_an.add_argument("--trials", type=int, default=1,
                       help="consecutive trials replayed with the best coupling (trial 1 is the best trial)")
     p_an.add_argument("--history", type=int, default=2, help="history length k of the information measures")

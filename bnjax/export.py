@@ -1165,32 +1165,44 @@ EXPORT_INFO = "export.json"
 
 
 def pick_rows(hist: dict, spec: str) -> list[int]:
-    """History rows named by `spec`: "ROW" or "ROW,ROW,..." (row indices of history.npz /
-    results.csv, 0-based), or "best:N,BIAS,ENC" / "median:N,BIAS,ENC" (the best or the
-    median replica of that cell by best performance)."""
+    """History rows named by `spec`: "ROW", "ROW,ROW,..." or ranges "A-B" (inclusive)
+    among them, e.g. "0-9,20" (row indices of history.npz / results.csv, 0-based);
+    "best:N,BIAS,ENC" / "median:N,BIAS,ENC" (the best or the median replica of that cell
+    by best performance); or "cell:N,BIAS,ENC" (every replica of that cell, in row
+    order)."""
     from bnjax.report import best_performance
     from bnjax.rundir import cell_mask
 
     total = len(hist["n"])
-    if spec.split(":")[0] in ("best", "median"):
+    forms = f"give row numbers or ranges (0..{total - 1}, e.g. 0-9,20) or best:/median:/cell:N,BIAS,ENC"
+    if spec.split(":")[0] in ("best", "median", "cell"):
         kind, cell = spec.split(":", 1)
         try:
             n, bias, enc = cell.split(",")
             m = np.flatnonzero(cell_mask(hist, int(n), enc, float(bias)))
         except ValueError:
-            raise ValueError(f"--replica {spec!r}: write best:N,BIAS,ENCODING (e.g. best:100,0.79,direct)") from None
+            raise ValueError(f"--replica {spec!r}: write {kind}:N,BIAS,ENCODING (e.g. {kind}:100,0.79,direct)") from None
         if not len(m):
             raise ValueError(f"--replica {spec!r}: no such cell in the run (n, bias, encoding)")
+        if kind == "cell":
+            return [int(r) for r in m]
         order = m[np.argsort(best_performance(hist)[m], kind="stable")]
         return [int(order[-1] if kind == "best" else order[(len(order) - 1) // 2])]
-    try:
-        rows = [int(x) for x in spec.split(",")]
-    except ValueError:
-        raise ValueError(f"--replica {spec!r}: give row numbers (0..{total - 1}) or best:/median:N,BIAS,ENC") from None
-    bad = [r for r in rows if not 0 <= r < total]
-    if bad:
-        raise ValueError(f"--replica {bad[0]}: the run has rows 0..{total - 1} (one per replica of every cell; "
-                         "see results.csv)")
+    rows = []
+    for part in spec.split(","):
+        a, sep, b = part.strip().partition("-")
+        try:
+            lo = int(a)
+            hi = int(b) if sep else lo
+        except ValueError:
+            raise ValueError(f"--replica {spec!r}: {forms}") from None
+        for r in (lo, hi):
+            if not 0 <= r < total:
+                raise ValueError(f"--replica {r}: the run has rows 0..{total - 1} (one per replica of every cell; "
+                                 "see results.csv)")
+        if hi < lo:
+            raise ValueError(f"--replica {part.strip()!r}: a range A-B needs A <= B")
+        rows.extend(range(lo, hi + 1))
     return rows
 
 

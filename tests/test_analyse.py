@@ -293,6 +293,16 @@ def test_bad_input_is_refused_with_its_numbers(run, tmp_path):
         analyse_run(run, tmp_path / "c", **{**KW, "internal_nodes": 25})
     with pytest.raises(ValueError, match=r"--rows 9.*rows 0..3"):
         analyse_run(run, tmp_path / "d", **{**KW, "rows": "9"})
+    with pytest.raises(ValueError, match=r"--rows '3-1': a range A-B needs A <= B"):
+        analyse_run(run, tmp_path / "d", **{**KW, "rows": "3-1"})
+    from bnjax.analyse import select_rows
+    from bnjax.rundir import load
+
+    _, hist, _ = load(run)
+    assert select_rows(hist, "2-3,0-1,1") == [0, 1, 2, 3]  # sorted and distinct, as every form
+    cell = select_rows(hist, f"cell:{int(hist['n'][0])},{float(hist['bias'][0])},{hist['encoding'][0]}")
+    assert cell == [r for r in range(len(hist["n"])) if hist["bias"][r] == hist["bias"][0]
+                    and hist["encoding"][r] == hist["encoding"][0]]
     with pytest.raises(ValueError, match="trials = 0"):
         analyse_run(run, tmp_path / "d", **{**KW, "trials": 0})
     (tmp_path / "e").mkdir()

@@ -714,3 +714,25 @@ def test_compare_reports_the_first_divergence(fixed_100, tmp_path):
     assert rep.ok and rep.ticks_compared == 300
     with pytest.raises(ValueError, match="nothing to compare"):
         export.compare(log, r, first_tick=len(r.bits))
+
+
+def test_pick_rows_takes_rows_ranges_and_cells():
+    """Rows, inclusive ranges among them, and a cell's best, median or every replica
+    (two cells of three replicas each, rows interleaved; best performance by row)."""
+    hist = {"n": np.full(6, 100), "bias": np.array([0.5, 0.79, 0.5, 0.79, 0.5, 0.79]),
+            "encoding": np.array(["direct"] * 6), "epochs_done": np.int64(1),
+            "best_fitness": np.array([[0.3], [0.9], [0.1], [0.2], [0.2], [0.5]])}
+    assert export.pick_rows(hist, "3") == [3]
+    assert export.pick_rows(hist, "0-2,5") == [0, 1, 2, 5]
+    assert export.pick_rows(hist, " 4 - 4 ") == [4]
+    assert export.pick_rows(hist, "cell:100,0.5,direct") == [0, 2, 4]
+    assert export.pick_rows(hist, "best:100,0.5,direct") == [0]
+    assert export.pick_rows(hist, "median:100,0.79,direct") == [5]
+    for spec, message in [("2-1", r"--replica '2-1': a range A-B needs A <= B"),
+                          ("0-6", r"--replica 6: the run has rows 0..5"),
+                          ("-1", r"give row numbers or ranges \(0..5, e.g. 0-9,20\) or best:/median:/cell:N,BIAS,ENC"),
+                          ("1,x", r"--replica '1,x': give row numbers"),
+                          ("cell:100,0.5", r"write cell:N,BIAS,ENCODING \(e.g. cell:100,0.79,direct\)"),
+                          ("cell:100,0.6,direct", r"no such cell in the run")]:
+        with pytest.raises(ValueError, match=message):
+            export.pick_rows(hist, spec)
