@@ -670,8 +670,12 @@ def test_plugin_information_bounds_relabelling_and_pyinform(seed, stay, couple, 
     0 <= h_1 <= log2 3, and AIS, PI, TE are (conditional) mutual informations of
     empirical laws, so >= 0; they depend on the counts only, so renaming the symbols of
     X and of Y (any permutations) leaves each one unchanged; and they equal pyinform's
-    plug-in values (its k = 1 history; PI with k = 1 is the lag-1 mutual information)."""
-    pyinform = pytest.importorskip("pyinform")
+    plug-in values (its k = 1 history; PI with k = 1 is the lag-1 mutual information)
+    where pyinform is installed (the dev extra; not on the GPU image)."""
+    try:
+        import pyinform
+    except ImportError:
+        pyinform = None
     x, y = _sticky_pair(seed, stay, couple)
     got = [np.asarray(v) for v in _plugin(x, y)]
     rate, ais, pi, te = got
@@ -682,7 +686,7 @@ def test_plugin_information_bounds_relabelling_and_pyinform(seed, stay, couple, 
     px, py = np.asarray(relabel_x)[x], np.asarray(relabel_y)[y]
     for a, b in zip(got, _plugin(px, py)):
         np.testing.assert_allclose(np.asarray(b), a, rtol=0, atol=eps)
-    for r in range(PR):
+    for r in range(PR if pyinform is not None else 0):
         assert float(rate[r]) == pytest.approx(pyinform.entropy_rate(x[r], 1), abs=eps)
         assert float(ais[r]) == pytest.approx(pyinform.active_info(x[r], 1), abs=eps)
         assert float(te[r]) == pytest.approx(pyinform.transfer_entropy(x[r], y[r], 1), abs=eps)
