@@ -36,6 +36,7 @@ import platform
 import shlex
 import socket
 import sys
+import time
 import zipfile
 import zlib
 from pathlib import Path
@@ -85,6 +86,11 @@ def disk_error(path: Path, e: OSError) -> RunDirError:
 
 
 # ----------------------------------------------------------------------------- lock
+#: How long a lock file that is being written (created, not yet filled) is waited for
+#: before it counts as stale (s).
+WRITE_WAIT_S = 2.0
+
+
 class Lock:
     """An exclusive lock on a run directory for the life of this process.
 
@@ -105,7 +111,9 @@ class Lock:
             try:
                 fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
             except FileExistsError:
-                holder = self._holder()
+                holder = self._holder() or self._wait_written()
+                if holder is None and not self.path.exists():
+                    continue  # released meanwhile: take it
                 if holder is not None and holder.get("pid") == os.getpid() and holder.get("host") == _host():
                     self.held = True
                     return self
@@ -114,8 +122,9 @@ class Lock:
                         f"{self.path.parent} is in use: locked by pid {holder.get('pid')} on host "
                         f"{holder.get('host')} since {holder.get('since')} ({holder.get('purpose')}: "
                         f"{holder.get('command')}); wait for it to finish or stop it") from None
-                print(f"bnjax: taking over a stale lock on {self.path.parent} "
-                      f"(pid {holder.get('pid') if holder else '?'} is gone)", file=sys.stderr)
+                why = (f"pid {holder.get('pid')} is gone" if holder else
+                       f"its lock file stayed unreadable for {WRITE_WAIT_S:g} s: its process stopped while writing it")
+                print(f"bnjax: taking over a stale lock on {self.path.parent} ({why})", file=sys.stderr)
                 try:
                     self.path.unlink()
                 except FileNotFoundError:
@@ -133,9 +142,22 @@ class Lock:
 
     def _holder(self):
         try:
-            return json.loads(self.path.read_text() or "null")
+            holder = json.loads(self.path.read_text() or "null")
         except (OSError, ValueError):
-            return None  # half-written by a process killed while writing it: stale
+            return None  # half-written: being written right now, or by a process killed while writing it
+        return holder if isinstance(holder, dict) else None
+
+    def _wait_written(self, seconds: float | None = None):
+        """The holder of a lock file that is empty or half-written, once its process has
+        written it (it creates the file, then writes it); None if it stays unreadable
+        for `seconds` (its process was killed in between: stale)."""
+        end = time.monotonic() + (WRITE_WAIT_S if seconds is None else seconds)
+        while time.monotonic() < end:
+            time.sleep(0.02)
+            holder = self._holder()
+            if holder is not None or not self.path.exists():
+                return holder
+        return None
 
     @staticmethod
     def _stale(holder: dict) -> bool:

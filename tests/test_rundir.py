@@ -113,6 +113,84 @@ def test_lock_refuses_a_second_process_and_stale_locks_are_taken_over(done, tmp_
     assert not (run / rundir.LOCK).exists()
 
 
+def test_a_lock_file_being_written_is_waited_for_and_one_left_empty_is_stale(tmp_path, monkeypatch, capsys):
+    """A process creates its lock file, then writes it: a second process that finds it
+    still empty waits for the holder's record (and refuses, naming the holder) instead of
+    taking it over as stale, which let two runs race into one directory. A lock file that
+    stays empty (its process stopped between the two steps) is taken over after the wait."""
+    import threading
+
+    lock = tmp_path / rundir.LOCK
+    lock.write_text("")
+    holder = {"pid": os.getppid(), "host": rundir._host(), "since": "now", "purpose": "run", "command": "bnjax run"}
+    writer = threading.Timer(0.3, lambda: lock.write_text(json.dumps(holder)))
+    writer.start()
+    try:
+        with pytest.raises(rundir.RunDirError, match=rf"is in use: locked by pid {os.getppid()} on host"):
+            rundir.Lock(tmp_path, "resume").acquire()
+    finally:
+        writer.join()
+    lock.write_text("")
+    monkeypatch.setattr(rundir, "WRITE_WAIT_S", 0.2)
+    t0 = time.monotonic()
+    taken = rundir.Lock(tmp_path, "resume").acquire()
+    assert 0.2 <= time.monotonic() - t0 < 1.9 and taken.held  # the patched wait, not the default 2 s
+    assert json.loads(lock.read_text())["pid"] == os.getpid()
+    assert "its lock file stayed unreadable for 0.2 s" in capsys.readouterr().err
+    taken.release()
+    assert not lock.exists()
+
+
+RACE = """
+import json, sys, time
+from pathlib import Path
+from bnjax import rundir
+root, me = Path(sys.argv[1]), sys.argv[2]
+(root / f"ready-{me}").write_text("")
+while not (root / "go").exists():
+    time.sleep(0.01)
+t0 = float((root / "go").read_text())
+won = []
+for i in range(int(sys.argv[3])):
+    t = t0 + 0.3 * i
+    while time.time() < t:
+        pass
+    try:
+        lock = rundir.Lock(root / f"d{i}", "race").acquire()
+    except rundir.RunDirError:
+        won.append(False)
+        continue
+    while time.time() < t + 0.2:  # held through the slot: a late rival still finds it taken
+        time.sleep(0.005)
+    won.append(True)
+    lock.release()
+print(json.dumps(won))
+"""
+
+
+def test_two_processes_taking_a_lock_at_the_same_instant_never_both_hold_it(tmp_path):
+    """Two processes try each of 15 fresh locks at the same wall-clock instant (set once
+    both have imported bnjax). Exactly one holds each; before the wait for a lock file
+    being written, both did in about 4 races of 5 (stress runs of this harness)."""
+    import subprocess
+
+    count = 15
+    for i in range(count):
+        (tmp_path / f"d{i}").mkdir()
+    procs = [subprocess.Popen([sys.executable, "-c", RACE, str(tmp_path), str(me), str(count)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for me in range(2)]
+    deadline = time.monotonic() + 120
+    while not all((tmp_path / f"ready-{me}").exists() for me in range(2)):
+        assert time.monotonic() < deadline and all(p.poll() is None for p in procs), "a racer did not start"
+        time.sleep(0.05)
+    (tmp_path / "go.tmp").write_text(repr(time.time() + 0.5))
+    os.replace(tmp_path / "go.tmp", tmp_path / "go")  # whole, never read half-written
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    a, b = (json.loads(o.strip().splitlines()[-1]) for o, _ in outs)
+    assert [x + y for x, y in zip(a, b)] == [1] * count, (a, b)
+
+
 def test_metadata_names_the_cpu(tmp_path):
     # speed differs by CPU model (README, "Performance"), so a run records which one ran it
     cpuinfo = Path("/proc/cpuinfo")
