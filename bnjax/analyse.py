@@ -854,7 +854,7 @@ def _never_beaten(exp, hist, row, best) -> bool:
 def _prepare_out(out: Path) -> None:
     rundir.check_out(out)
     if out.exists():
-        entries = [p.name for p in out.iterdir() if p.name != rundir.LOCK]
+        entries = [p.name for p in out.iterdir() if not rundir.lock_file(p.name)]
         if entries and not (out / PROGRESS).exists():
             raise rundir.RunDirError(f"--out {out} is not empty and holds no {PROGRESS} (not an analysis directory); "
                                      "give a new or empty directory")

@@ -89,6 +89,15 @@ def disk_error(path: Path, e: OSError) -> RunDirError:
 #: How long a lock file that is being written (created, not yet filled) is waited for
 #: before it counts as stale (s).
 WRITE_WAIT_S = 2.0
+#: How long `Lock.acquire` keeps trying while other processes take over a stale lock (s),
+#: and the age after which a takeover file left by a stopped process is removed (s).
+TAKE_S, TAKEOVER_STALE_S = 30.0, 10.0
+
+
+def lock_file(name: str) -> bool:
+    """Whether a directory entry is the lock's (the lock file or its takeover file):
+    the checks for an empty directory ignore them."""
+    return name == LOCK or name.startswith(LOCK + ".")
 
 
 class Lock:
@@ -107,7 +116,8 @@ class Lock:
     def acquire(self) -> Lock:
         info = {"pid": os.getpid(), "host": _host(), "since": now(), "purpose": self.purpose,
                 "command": " ".join(sys.argv)}
-        for _ in range(3):
+        deadline = time.monotonic() + TAKE_S
+        while time.monotonic() < deadline:
             try:
                 fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
             except FileExistsError:
@@ -122,13 +132,7 @@ class Lock:
                         f"{self.path.parent} is in use: locked by pid {holder.get('pid')} on host "
                         f"{holder.get('host')} since {holder.get('since')} ({holder.get('purpose')}: "
                         f"{holder.get('command')}); wait for it to finish or stop it") from None
-                why = (f"pid {holder.get('pid')} is gone" if holder else
-                       f"its lock file stayed unreadable for {WRITE_WAIT_S:g} s: its process stopped while writing it")
-                print(f"bnjax: taking over a stale lock on {self.path.parent} ({why})", file=sys.stderr)
-                try:
-                    self.path.unlink()
-                except FileNotFoundError:
-                    pass
+                self._take_over()
                 continue
             except OSError as e:
                 if not self.path.parent.is_dir():  # a typo'd path or a file: say so, as the readers do
@@ -138,7 +142,47 @@ class Lock:
                 json.dump(info, f)
             self.held = True
             return self
-        raise RunDirError(f"could not lock {self.path.parent} (another process keeps taking it)")
+        raise RunDirError(f"could not lock {self.path.parent} within {TAKE_S:g} s (other processes keep taking it)")
+
+    def _take_over(self) -> None:
+        """Remove the lock file if it is (still) stale: its holder is gone, or it stayed
+        unreadable for WRITE_WAIT_S. One process at a time judges and removes, under a
+        takeover file (`.lock.takeover`, itself stale after TAKEOVER_STALE_S). While the
+        stale file exists no process can create a lock, and no other can remove it, so
+        two processes that found the same dead holder cannot both take the lock (one
+        removing the other's new, live one)."""
+        guard = self.path.with_name(LOCK + ".takeover")
+        try:
+            fd = os.open(guard, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                if time.time() - guard.stat().st_mtime > TAKEOVER_STALE_S:  # its taker stopped midway
+                    guard.unlink()
+            except FileNotFoundError:
+                pass
+            time.sleep(0.02)  # another process is taking over: look again after it
+            return
+        except OSError as e:
+            raise disk_error(guard, e) from None
+        try:
+            os.close(fd)
+            holder = self._holder() or self._wait_written()
+            if holder is None and not self.path.exists():
+                return
+            if holder is not None and (holder.get("pid") == os.getpid() or not self._stale(holder)):
+                return  # taken meanwhile: acquire looks again
+            why = (f"pid {holder.get('pid')} is gone" if holder else
+                   f"its lock file stayed unreadable for {WRITE_WAIT_S:g} s: its process stopped while writing it")
+            print(f"bnjax: taking over a stale lock on {self.path.parent} ({why})", file=sys.stderr)
+            try:
+                self.path.unlink()
+            except FileNotFoundError:
+                pass
+        finally:
+            try:
+                guard.unlink()
+            except FileNotFoundError:
+                pass
 
     def _holder(self):
         try:
@@ -208,7 +252,7 @@ def prepare_new(out: str | Path) -> Path:
         raise RunDirError("--out is empty: give the directory the run should create")
     out = check_out(out)
     if out.exists():
-        entries = [p.name for p in out.iterdir() if p.name != LOCK]  # a lock alone: Lock decides
+        entries = [p.name for p in out.iterdir() if not lock_file(p.name)]  # a lock alone: Lock decides
         if (out / "metadata.json").exists() or (out / "config.toml").exists():
             raise RunDirError(f"{out} already holds a run; use `bnjax resume {shlex.quote(str(out))}` or another --out")
         if entries:

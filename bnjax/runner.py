@@ -119,7 +119,7 @@ class Run:
         try:
             out = rundir.prepare_new(out)
             lock = rundir.Lock(out, "run").acquire()
-            if any(p.name != rundir.LOCK for p in out.iterdir()):
+            if any(not rundir.lock_file(p.name) for p in out.iterdir()):
                 raise RunDirError(f"{out} was written by another process meanwhile; a run needs a new directory")
             rundir.write_new(out, exp)  # first: a run killed while compiling is resumable
             written = True

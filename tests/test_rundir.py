@@ -168,15 +168,24 @@ print(json.dumps(won))
 """
 
 
-def test_two_processes_taking_a_lock_at_the_same_instant_never_both_hold_it(tmp_path):
-    """Two processes try each of 15 fresh locks at the same wall-clock instant (set once
-    both have imported bnjax). Exactly one holds each; before the wait for a lock file
-    being written, both did in about 4 races of 5 (stress runs of this harness)."""
+@pytest.mark.parametrize("stale", [False, True])
+def test_two_processes_taking_a_lock_at_the_same_instant_never_both_hold_it(tmp_path, stale):
+    """Two processes try each of 15 locks at the same wall-clock instant (set once both
+    have imported bnjax): fresh directories, or directories whose lock a dead process
+    left. Exactly one holds each, and no takeover file is left. In stress runs of this
+    race both held it in 32 of 40 fresh races before the wait for a lock file being
+    written, and in 11 of 30 stale ones before takeovers were serialised."""
     import subprocess
 
     count = 15
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    record = json.dumps({"pid": dead.pid, "host": rundir._host(), "since": "then", "purpose": "run",
+                         "command": "bnjax run (killed)"})
     for i in range(count):
         (tmp_path / f"d{i}").mkdir()
+        if stale:
+            (tmp_path / f"d{i}" / rundir.LOCK).write_text(record)
     procs = [subprocess.Popen([sys.executable, "-c", RACE, str(tmp_path), str(me), str(count)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for me in range(2)]
     deadline = time.monotonic() + 120
@@ -189,6 +198,7 @@ def test_two_processes_taking_a_lock_at_the_same_instant_never_both_hold_it(tmp_
     assert all(p.returncode == 0 for p in procs), outs
     a, b = (json.loads(o.strip().splitlines()[-1]) for o, _ in outs)
     assert [x + y for x, y in zip(a, b)] == [1] * count, (a, b)
+    assert all(not any((tmp_path / f"d{i}").iterdir()) for i in range(count))  # released, no takeover file left
 
 
 def test_metadata_names_the_cpu(tmp_path):
