@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from bnjax import analysis, robot, rundir
+from bnjax.constants import FOOTBOT, FootBot
 
 PROGRESS = "progress.json"
 FORMAT = 1
@@ -95,9 +96,9 @@ class ReplayMismatch(RuntimeError):
 
 # ============================================================================ batched kernels
 # One jitted program per measure (so each is timed); vmapped over the replicas of a chunk.
-@partial(jax.jit, static_argnames=("ticks",))
-def _rollout_batch(params, state, ticks):
-    return jax.vmap(lambda p, s: robot.rollout(p, s, ticks, record=True))(params, state)
+@partial(jax.jit, static_argnames=("ticks", "bot"))
+def _rollout_batch(params, state, ticks, bot):
+    return jax.vmap(lambda p, s: robot.rollout(p, s, ticks, record=True, bot=bot))(params, state)
 
 
 @jax.jit
@@ -259,7 +260,7 @@ def _optional(strict, name, row, fn):
     return float(r.value), float(r.p_value), ""
 
 
-def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | None = None):
+def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | None = None, bot: FootBot = FOOTBOT):
     """The measures of a chunk of replicas of one program.
 
     Args:
@@ -270,6 +271,8 @@ def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | N
         max_steps, internal_nodes (an int, or None for no Phi: its reason is then
         opts["phi_reason"]), seed, strict.
       timings: a dict the per-measure times are added to.
+      bot: the robot constants the run used (`rundir.replay_bot`: the program's wheel
+        speed; the default is the foot-bot's).
     Returns:
       (columns: name -> list of B values, fitness: float32[B, trials] per replayed trial,
       records: the concatenated `robot.Tick` stack [B, trials * ticks], rep: the `Replay`).
@@ -285,7 +288,7 @@ def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | N
     # replay: `trials` consecutive trials of the best coupling from the best trial's start
     st, fits, recs = state, [], []
     for _ in range(opts["trials"]):
-        st, f, rec = timer("rollout", _rollout_batch, params, st, ticks, networks=b)
+        st, f, rec = timer("rollout", _rollout_batch, params, st, ticks, bot, networks=b)
         fits.append(np.asarray(f))
         recs.append(rec)
     fitness = np.stack(fits, axis=1)
@@ -778,7 +781,8 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                 params = jax.tree.map(lambda *x: jnp.stack(x), *[s[0] for s in starts])
                 st0 = jax.tree.map(lambda *x: jnp.stack(x), *[s[1] for s in starts])
                 ticks = starts[0][2]
-                cols, fitness, _, _ = measure_batch(params, st0, ticks, chunk, opts, timings)
+                cols, fitness, _, _ = measure_batch(params, st0, ticks, chunk, opts, timings,
+                                                    bot=rundir.replay_bot(exp, hist, chunk[0]))
                 smp = samples or check_history(history, trials, ticks)
                 for i, r in enumerate(chunk[:real]):
                     epoch = starts[i][3]

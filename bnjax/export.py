@@ -1251,6 +1251,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
                 "encoding": str(hist["encoding"][row]), "replica": int(hist["replica"][row]), "trial": trial,
                 "physics": program.protocol.physics,
                 "trial_index": epoch, "mode": mode, "pose": pose, "noise": level, "ticks": ticks,
+                "bot_wheel_speed": program.bot.wheel_speed,
                 "fitness_in_bnjax": float(hist["fitness"][row, epoch]),
                 "nodes": np.asarray(start.nodes).tolist(), "coupling": np.asarray(params.coupling).tolist()}
         # robot.npz is the robot as exported: the experiment's noise level, not the run's
@@ -1355,9 +1356,11 @@ def load_robot(path):
     net = bn.BooleanNetwork(jnp.asarray(a["inputs"]), jnp.asarray(a["tables"]), jnp.asarray(a["outputs"]))
     arena = Arena(jnp.asarray(a["box_lo"]), jnp.asarray(a["box_hi"]), jnp.asarray(a["circle_centre"]),
                   jnp.asarray(a["circle_radius"]), cull_reach=float(a["cull"][0]), cull_boxes=int(a["cull"][1]))
+    speed = float(a["wheel_speed"])  # the check's bound: a run may drive faster than the foot-bot's default
+    bound = FOOTBOT if speed <= FOOTBOT.wheel_speed else dataclasses.replace(FOOTBOT, wheel_speed=speed)
     p = robot.make_params(net, arena, a["coupling"], dual=bool(a["dual"]), noise=float(a["noise"]),
                           saturation=float(a["saturation"]), threshold=float(a["threshold"]),
-                          wheel_speed=float(a["wheel_speed"]))
+                          wheel_speed=speed, bot=bound)
     # the float32 values exactly as saved (make_params takes Python floats)
     return dataclasses.replace(p, noise=jnp.asarray(a["noise"]), saturation=jnp.asarray(a["saturation"]),
                                threshold=jnp.asarray(a["threshold"]), wheel_speed=jnp.asarray(a["wheel_speed"]))
@@ -1392,7 +1395,14 @@ def comparison_rollout(export_dir, steps: int):
     st = robot.init_state(jax.random.key(0), info["n"], tuple(info["pose"]), physics=info.get("physics", "rule"),
                           arena=params.arena)
     st = dataclasses.replace(st, nodes=jnp.asarray(info["nodes"], jnp.uint8))
-    _, _, rec = robot.rollout(params, st, steps, record=True)
+    # the run's robot constants: its program's wheel speed (the solver's drive); an export
+    # written before it was recorded: the robot's own speed (the foot-bot's, unless changed)
+    speed = info.get("bot_wheel_speed")
+    if speed is None:
+        own = float(params.wheel_speed)
+        speed = FOOTBOT.wheel_speed if np.float32(own) == np.float32(FOOTBOT.wheel_speed) else own
+    bot = FOOTBOT if speed == FOOTBOT.wheel_speed else dataclasses.replace(FOOTBOT, wheel_speed=speed)
+    _, _, rec = robot.rollout(params, st, steps, record=True, bot=bot)
     return rec, info
 
 

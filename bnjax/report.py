@@ -253,10 +253,11 @@ def _replay(run_dir, exp, hist, row, which):
     arena: the row's whole arena (its best trial: the highest mean fitness of its robots),
     fitness its robots' mean, the trajectory `swarm.Tick` [T, M, ...]."""
     params, st, ticks, ep = rundir.replay_start(run_dir, exp, hist, row, which)
+    bot = rundir.replay_bot(exp, hist, row)  # the run's wheel speed (the solver's drive)
     if isinstance(st, swarm.SwarmState):
-        _, f, _, rec = swarm.rollout(params, st, ticks, record=True)
+        _, f, _, rec = swarm.rollout(params, st, ticks, record=True, bot=bot)
         return float(np.mean(f)), jax.tree.map(np.asarray, rec), ep, swarm.arena_of(params)
-    _, f, rec = robot.rollout(params, st, ticks, record=True)
+    _, f, rec = robot.rollout(params, st, ticks, record=True, bot=bot)
     return float(f), jax.tree.map(np.asarray, rec), ep, params.arena
 
 

@@ -512,6 +512,15 @@ def cell_mask(hist: dict, n, encoding, bias, extra: dict | None = None) -> np.nd
     return m
 
 
+def replay_bot(exp: cfg.Experiment, hist: dict, row: int):
+    """The `FootBot` a history row's program ran with (`grid.Program.bot`: its wheel
+    speed is the program's largest, and under physics "dynamics2d" the solver's drive):
+    an exact replay of the row's trials passes it to `robot.rollout` / `swarm.rollout`."""
+    from bnjax import grid
+
+    return grid.program_of(exp.programs()[int(hist["program"][row])]).bot
+
+
 def replay_start(out: str | Path, exp: cfg.Experiment, hist: dict, row: int, which: str = "best"):
     """(params, state, ticks, epoch) to replay one trial of history row `row` exactly:
     `which` = "best" (the trial that scored the replica's best fitness), "last" (the most

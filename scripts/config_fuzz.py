@@ -570,7 +570,11 @@ def check_final(exp, out: Path, h: dict) -> list[str]:
                 lo = fin.get(f"{pre}{which}{suffix}_lo")
                 xy = pos.astype(np.float64) + (lo.astype(np.float64) if lo is not None else 0)
                 xy = xy.reshape(-1, 2)
-                p += pose_problems(c, xy[:, 0], xy[:, 1], 1e-3, f"final {pre}{which}")
+                # a body may end a substep inside what it first touches by one substep's approach:
+                # 1 mm head-on at the foot-bot's 0.05 m/s (tests/test_dynamics2d.py), more when faster
+                speed = max(cell["robot.wheel_speed"] for cell in cs)
+                slack = max(1e-3, 2 * speed * cfg.FOOTBOT.dt / cfg.FOOTBOT.substeps + 5e-5)
+                p += pose_problems(c, xy[:, 0], xy[:, 1], slack, f"final {pre}{which}")
     return p
 
 

@@ -588,3 +588,33 @@ def test_a_peer_failure_discards_the_new_run_only_when_it_was_a_refusal(tmp_path
     else:
         run = Run.create(exp, tmp_path / "r")  # the same command again
         run.close()
+
+
+@pytest.mark.parametrize("physics, speed", [("rule", 0.1), ("dynamics2d", 0.3)])
+def test_replays_use_the_runs_wheel_speed(tmp_path, physics, speed):
+    """A run whose robots drive faster than the foot-bot's 0.05 m/s (robot.wheel_speed
+    may be up to 0.3): report's replays refused it ("wheel_speed ... must be in [0.0,
+    0.05]") and import-log's rollout too, because they ran with the default robot. They
+    now use the program's (`rundir.replay_bot`): the report's replayed trials score what
+    the run stored, and an export records the speed and rolls out with it."""
+    from bnjax import export, report
+    from bnjax.runner import Run
+
+    c = tmp_path / "fast.toml"
+    c.write_text(f'[experiment]\npreset = "paper"\nreplicas = 2\n[network]\nn = 30\n[protocol]\ntrials = 2\n'
+                 f'ticks = 60\n[robot]\nwheel_speed = {speed}\nphysics = "{physics}"\n')
+    run = Run.create(cfg.load(c), tmp_path / "run")
+    try:
+        run.execute(progress=False)
+    finally:
+        run.close()
+    exp, hist, _ = rundir.load(tmp_path / "run")
+    assert rundir.replay_bot(exp, hist, 0).wheel_speed == speed
+    for row in (0, 1):
+        f, _, ep, _ = report._replay(tmp_path / "run", exp, hist, row, "best")
+        assert np.float32(f) == np.float32(hist["fitness"][row, ep])
+    assert any(p.name.startswith("trajectories") for p in report.report(tmp_path / "run", gif=False))
+    d = export.export_run(tmp_path / "run", [0], tmp_path / "x")[0]
+    assert json.loads((d / export.EXPORT_INFO).read_text())["bot_wheel_speed"] == speed
+    rec, _ = export.comparison_rollout(d, 30)
+    assert np.isfinite(np.asarray(rec.fitness)).all()
