@@ -616,8 +616,15 @@ def tail(text: str, lines: int = 8) -> str:
 POST = ["report", "analyse", "export"]
 
 
+#: The refusals (exit 2) of post commands, as "bnjax CMD: error: ..." lines: printed in the
+#: summary, so that a refusal that is really a bug gets read (seed 15 found one: report
+#: refusing every run faster than 0.05 m/s).
+POST_REFUSALS: list[str] = []
+
+
 def post_commands(out: Path, timeout: float) -> list[str]:
-    """Problems of `bnjax report / analyse / export` on the finished run `out`."""
+    """Problems of `bnjax report / analyse / export` on the finished run `out` (a
+    refusal with a message is no problem; it is kept in POST_REFUSALS)."""
     argv = {"report": ["report", str(out), "--out", str(out / "report")],
             "analyse": ["analyse", str(out), "--no-progress"],
             "export": ["export", str(out), "--replica", "0", "--out", str(out / "export")]}
@@ -631,6 +638,7 @@ def post_commands(out: Path, timeout: float) -> list[str]:
             continue
         last = (pr.stderr.strip().splitlines() or ["(no stderr)"])[-1]
         if pr.returncode == 2 and last.startswith(f"bnjax {name}: error: "):
+            POST_REFUSALS.append(last)
             continue
         if pr.returncode != 0:
             problems.append(f"bnjax {name}: exit code {pr.returncode}: {last}")
@@ -915,6 +923,13 @@ def main(argv=None) -> int:
           f"crashed: {counts['crash']}   suspicious: {counts['suspicious']}")
     print(f"injected bad values: {sum(1 for r in records if r['bad'])}, of which refused and named: "
           f"{sum(1 for r in records if r['bad'] and r['status'] == 'refused')}")
+    kinds: dict[str, int] = {}
+    for line in POST_REFUSALS:  # one line per kind: numbers and quoted values masked
+        kind = re.sub(r"'[^']*'|\"[^\"]*\"|/\S+|-?[0-9][0-9.e+-]*", "#", line)[:160]
+        kinds[kind] = kinds.get(kind, 0) + 1
+    print(f"post-command refusals (exit 2, accepted; read them): {len(POST_REFUSALS)}")
+    for kind, k in sorted(kinds.items(), key=lambda x: -x[1]):
+        print(f"  {k:3d} x {kind}")
     for sig, s in shrunk.items():
         print(f"\n--- {sig}\n    configs {[s['first']] + s['also']} (shrunk in {s['runs']} runs); smallest config:")
         print("    " + s["toml"].strip().replace("\n", "\n    "))
