@@ -49,6 +49,12 @@ class FootBot:
 
 FOOTBOT = FootBot()
 
+
+def footbot_at(wheel_speed: float) -> FootBot:
+    """The foot-bot with an ON wheel's speed `wheel_speed` (m/s): `FOOTBOT` itself at its
+    own speed (so default runs share one static object and one compile), else a copy."""
+    return FOOTBOT if wheel_speed == FOOTBOT.wheel_speed else dataclasses.replace(FOOTBOT, wheel_speed=wheel_speed)
+
 #: Number of inputs per Boolean-network node used throughout the paper.
 K_INPUTS = 3
 

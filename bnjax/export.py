@@ -89,7 +89,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bnjax.constants import CONTACT_SLACK, FOOTBOT
+from bnjax.constants import CONTACT_SLACK, FOOTBOT, footbot_at
 
 #: File names inside an export directory.
 EXPERIMENT_FILE = "experiment.argos"
@@ -1357,7 +1357,7 @@ def load_robot(path):
     arena = Arena(jnp.asarray(a["box_lo"]), jnp.asarray(a["box_hi"]), jnp.asarray(a["circle_centre"]),
                   jnp.asarray(a["circle_radius"]), cull_reach=float(a["cull"][0]), cull_boxes=int(a["cull"][1]))
     speed = float(a["wheel_speed"])  # the check's bound: a run may drive faster than the foot-bot's default
-    bound = FOOTBOT if speed <= FOOTBOT.wheel_speed else dataclasses.replace(FOOTBOT, wheel_speed=speed)
+    bound = footbot_at(max(speed, FOOTBOT.wheel_speed))
     p = robot.make_params(net, arena, a["coupling"], dual=bool(a["dual"]), noise=float(a["noise"]),
                           saturation=float(a["saturation"]), threshold=float(a["threshold"]),
                           wheel_speed=speed, bot=bound)
@@ -1401,7 +1401,7 @@ def comparison_rollout(export_dir, steps: int):
     if speed is None:
         own = float(params.wheel_speed)
         speed = FOOTBOT.wheel_speed if np.float32(own) == np.float32(FOOTBOT.wheel_speed) else own
-    bot = FOOTBOT if speed == FOOTBOT.wheel_speed else dataclasses.replace(FOOTBOT, wheel_speed=speed)
+    bot = footbot_at(speed)
     _, _, rec = robot.rollout(params, st, steps, record=True, bot=bot)
     return rec, info
 

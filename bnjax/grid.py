@@ -28,7 +28,7 @@ from bnjax import adaptation, blocks, distributed, robot, swarm
 from bnjax import config as cfg
 from bnjax.acceptance import Acceptance
 from bnjax.arena import Arena, make_arena
-from bnjax.constants import FOOTBOT, FootBot
+from bnjax.constants import FOOTBOT, FootBot, footbot_at
 from bnjax.distributed import Share
 from bnjax.mechanisms import from_fields
 from bnjax.network import random_network
@@ -117,7 +117,7 @@ def program_of(cells: list, mechanism=None) -> Program:
         coupling_excludes_outputs=c["mechanism.exclude_outputs"], start_pose=c["arena.start_pose"],
         start=poses[0], physics=c["robot.physics"], robots=m, starts=tuple(poses) if m > 1 else ())
     speed = max(cell["robot.wheel_speed"] for cell in cells)
-    bot = FOOTBOT if speed == FOOTBOT.wheel_speed else dataclasses.replace(FOOTBOT, wheel_speed=speed)
+    bot = footbot_at(speed)
     return Program(n=c["network.n"], k=c["network.k"], self_loops=c["network.self_loops"], protocol=protocol, bot=bot,
                    shared_network=m > 1 and c["robot.network"] == "shared", noise_stream=c["sensing.noise_stream"])
 

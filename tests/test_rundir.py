@@ -616,5 +616,7 @@ def test_replays_use_the_runs_wheel_speed(tmp_path, physics, speed):
     assert any(p.name.startswith("trajectories") for p in report.report(tmp_path / "run", gif=False))
     d = export.export_run(tmp_path / "run", [0], tmp_path / "x")[0]
     assert json.loads((d / export.EXPORT_INFO).read_text())["bot_wheel_speed"] == speed
+    with np.load(d / export.ROBOT_FILE) as f:  # load_robot's list of what save_robot writes
+        assert sorted(f.files) == sorted(export.ROBOT_KEYS)
     rec, _ = export.comparison_rollout(d, 30)
     assert np.isfinite(np.asarray(rec.fitness)).all()
