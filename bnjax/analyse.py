@@ -260,8 +260,9 @@ def _optional(strict, name, row, fn):
     return float(r.value), float(r.p_value), ""
 
 
-def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | None = None, bot: FootBot = FOOTBOT):
-    """The measures of a chunk of replicas of one program.
+def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | None = None, bot: FootBot = FOOTBOT,
+                  recorded=None):
+    """The measures of a chunk of replicas (or robots) of one program.
 
     Args:
       params, state: stacked (leading axis B) trial params and start states, as
@@ -273,6 +274,10 @@ def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | N
       timings: a dict the per-measure times are added to.
       bot: the robot constants the run used (`rundir.replay_bot`: the program's wheel
         speed; the default is the foot-bot's).
+      recorded: None (replay here: `opts["trials"]` rollouts of `robot.rollout`), or the
+        replay already made elsewhere, as (fitness float32[B, trials], the `robot.Tick`
+        stack [B, trials * ticks], final node values uint8[B, n]): for robots that shared
+        an arena (`arena_streams`), whose streams only the whole arena's rollout gives.
     Returns:
       (columns: name -> list of B values, fitness: float32[B, trials] per replayed trial,
       records: the concatenated `robot.Tick` stack [B, trials * ticks], rep: the `Replay`).
@@ -285,16 +290,20 @@ def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | N
     net = params.network
     n = net.n
 
-    # replay: `trials` consecutive trials of the best coupling from the best trial's start
-    st, fits, recs = state, [], []
-    for _ in range(opts["trials"]):
-        st, f, rec = timer("rollout", _rollout_batch, params, st, ticks, bot, networks=b)
-        fits.append(np.asarray(f))
-        recs.append(rec)
-    fitness = np.stack(fits, axis=1)
-    rec = jax.tree.map(lambda *x: jnp.concatenate(x, axis=1), *recs)
+    if recorded is None:
+        # replay: `trials` consecutive trials of the best coupling from the best trial's start
+        st, fits, recs = state, [], []
+        for _ in range(opts["trials"]):
+            st, f, rec = timer("rollout", _rollout_batch, params, st, ticks, bot, networks=b)
+            fits.append(np.asarray(f))
+            recs.append(rec)
+        fitness = np.stack(fits, axis=1)
+        rec = jax.tree.map(lambda *x: jnp.concatenate(x, axis=1), *recs)
+        final_nodes = st.nodes
+    else:
+        fitness, rec, final_nodes = recorded
     rep = timer("replay", _replay_batch, params, state, rec.bits, networks=b)
-    if not (np.array_equal(np.asarray(rep.nodes[:, -1]), np.asarray(st.nodes))
+    if not (np.array_equal(np.asarray(rep.nodes[:, -1]), np.asarray(final_nodes))
             and np.array_equal(np.asarray(rep.wheels), np.asarray(rec.wheels))):
         bad = [int(r) for r, ok in zip(rows, np.all(np.asarray(rep.wheels) == np.asarray(rec.wheels), axis=(1, 2)))
                if not ok]
@@ -421,6 +430,81 @@ def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | N
     return cols, fitness, rec, rep
 
 
+def arena_of_row(cells: list, hist: dict, row: int) -> tuple[int, int, int, int]:
+    """(program, arena index within the program, robot index within the arena, robots
+    per arena) of a history row (cells: `Experiment.cells()`); one robot per arena:
+    (program, the row's index within the program, 0, 1)."""
+    p = int(hist["program"][row])
+    m = int(cells[int(hist["cell"][row])]["robot.count"])
+    k = int(row - np.flatnonzero(hist["program"] == p)[0])
+    return p, k // m, k % m, m
+
+
+def arena_streams(run_dir, exp, hist: dict, rows, trials: int, bot: FootBot = FOOTBOT,
+                  timings: dict | None = None):
+    """The replays of history rows whose robots share an arena (`robot.count` > 1).
+
+    A robot of a shared arena cannot be replayed alone: what it senses depends on the
+    others' moves. Every arena the rows lie in is replayed whole from its best trial
+    (`rundir.replay_start`: the arena's best trial is the one with its robots' highest
+    mean trial fitness) with `swarm.rollout`, then `trials` - 1 more trials with the same
+    couplings, the state carried over; each row gets its own robot's part of it. Rows of
+    one arena share its one replay (an arena is replayed once per call).
+
+    Returns:
+      (params: `robot.Params` [B] (each row's robot, its trial genome applied), start:
+      `robot.State` [B] (the robot's part of the arena's start), ticks, epochs int[B]
+      (the arena's best trial, 0-based), arena_fitness float32[B, trials] (the arena's
+      robots' mean per replayed trial), recorded: as `measure_batch`'s argument).
+    """
+    from bnjax import swarm
+
+    timer = _Timer({} if timings is None else timings)
+    cells = exp.cells()
+    arenas: dict = {}
+    for r in rows:
+        p, i, _, m = arena_of_row(cells, hist, r)
+        if (p, i) in arenas:
+            continue
+        t0 = time.perf_counter()
+        params, start, ticks, epoch = rundir.replay_start(run_dir, exp, hist, int(r), "best")
+        timer.add("replay_start", time.perf_counter() - t0, m)
+        st, fits, recs = start, [], []
+        for _ in range(trials):
+            st, f, _, rec = timer("rollout", swarm.rollout, params, st, ticks, record=True, bot=bot, networks=m)
+            fits.append(np.asarray(f))
+            recs.append(rec)
+        rec = jax.tree.map(lambda *x: np.concatenate([np.asarray(v) for v in x], axis=0), *recs)
+        arenas[p, i] = (params, start, ticks, epoch, np.stack(fits, axis=1), rec, np.asarray(st.robots.nodes))
+    out = []
+    for r in rows:
+        p, i, j, _ = arena_of_row(cells, hist, r)
+        params, start, ticks, epoch, fit, rec, final = arenas[p, i]
+        one = robot.Tick(rec.pos[:, j], rec.heading[:, j], rec.readings[:, j], rec.bits[:, j], rec.wheels[:, j],
+                         rec.fitness[:, j])
+        out.append((jax.tree.map(lambda x, j=j: x[j], params), jax.tree.map(lambda x, j=j: x[j], start.robots),
+                    epoch, fit.mean(axis=0, dtype=np.float32), (fit[j], one, final[j])))
+    stack = partial(jax.tree.map, lambda *x: jnp.stack([jnp.asarray(v) for v in x]))
+    params = stack(*[o[0] for o in out])
+    start = stack(*[o[1] for o in out])
+    recorded = (np.stack([o[4][0] for o in out]), stack(*[o[4][1] for o in out]),
+                np.stack([o[4][2] for o in out]))
+    ticks = arenas[arena_of_row(cells, hist, rows[0])[:2]][2]
+    return (params, start, ticks, np.asarray([o[2] for o in out]), np.stack([o[3] for o in out]), recorded)
+
+
+def _arena_top(exp, hist, row) -> tuple[float, bool]:
+    """(the highest mean fitness of the row's arena's robots over its trials, from the
+    history; whether it beat the cell's initial best: if not, the arena's best trial is
+    the life's first, which may score less)."""
+    _, _, j, m = arena_of_row(exp.cells(), hist, row)
+    first = int(row) - j
+    d = int(hist["epochs_done"])
+    top = float(hist["fitness"][first:first + m, :d].astype(np.float64).mean(axis=0).max())
+    initial = float(np.float32(exp.cells()[int(hist["cell"][row])]["protocol.initial_best"]))
+    return top, top > initial
+
+
 # ============================================================================ checks
 def _int_setting(name, value, lo, hi=None):
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo or \
@@ -438,13 +522,15 @@ def check_finished(run_dir: Path, meta: dict) -> None:
 
 
 def check_one_robot(exp, what: str) -> None:
-    """`bnjax analyse` and `bnjax export` take one robot per arena: refuse several, naming
-    the field (a robot of a shared arena cannot be replayed or measured alone)."""
+    """`bnjax export` takes one robot per arena: refuse several, naming the field (a robot
+    of a shared arena cannot be replayed alone, and an ARGoS export holds one foot-bot;
+    `bnjax analyse` replays whole arenas, `arena_streams`)."""
     counts = sorted({c["robot.count"] for c in exp.cells()})
     if counts != [1]:
         raise ValueError(f"robot.count = {counts[-1]}: `bnjax {what}` works on runs with one robot per arena "
                          f"(robot.count = 1); a robot that shares its arena depends on the others' moves, so it "
-                         f"cannot be replayed alone")
+                         f"cannot be replayed alone (`bnjax analyse` replays whole arenas and measures each "
+                         f"robot)")
 
 
 def select_rows(hist: dict, rows) -> list[int]:
@@ -547,8 +633,9 @@ def _columns(exp, surrogates) -> list[str]:
     from bnjax import config as cfg
 
     extra = [k for k in exp.axes if k not in cfg.KEY_FIELDS]
-    head = ["row", "n", "bias", "encoding", *extra, "replica", "best_trial", "best_performance", "replay_fitness",
-            "replay_exact", "replay_fitness_mean", "trials_replayed", "stream_ticks", "estimator", "history",
+    several = ["robot", "arena_replay_fitness"] if any(c["robot.count"] > 1 for c in exp.cells()) else []
+    head = ["row", "n", "bias", "encoding", *extra, "replica", *several[:1], "best_trial", "best_performance",
+            "replay_fitness", *several[1:], "replay_exact", "replay_fitness_mean", "trials_replayed", "stream_ticks", "estimator", "history",
             "samples_rate", "samples_pi", "samples_te", "samples_phi"]
     meas = ["sensitivity_open", "derrida_open_slope", "attractors_found", "attractor_transient_mean",
             "attractor_cycle_mean", "attractor_capped", "attractor_starts", "sensitivity_closed",
@@ -592,6 +679,18 @@ def _groups(exp, hist, done_rows):
     return out
 
 
+def _arenas(hist, rows) -> list[np.ndarray]:
+    """The statistical units among analysed rows: one per arena (its cell and replica),
+    the rows of its robots; with one robot per arena, each row alone (as `report.samples`:
+    robots that share an arena are not independent samples)."""
+    rows = np.asarray(rows)
+    if "robot" not in hist:
+        return [rows[i:i + 1] for i in range(len(rows))]
+    keys = hist["cell"][rows].astype(np.int64) * (1 << 40) + hist["replica"][rows].astype(np.int64)
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    return [rows[inverse == u] for u in np.argsort(first)]
+
+
 def _figures(exp, hist, table: dict, out: Path) -> tuple[list[Path], list[dict]]:
     import matplotlib
 
@@ -603,6 +702,11 @@ def _figures(exp, hist, table: dict, out: Path) -> tuple[list[Path], list[dict]]
     def col(name, rows):
         return np.asarray([table[int(r)][name] for r in rows], float)
 
+    def ucol(name, units):  # per arena: the mean over its analysed robots (NaN where none has a value)
+        with warnings.catch_warnings(), np.errstate(invalid="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.asarray([np.nanmean(col(name, u)) for u in units], float)
+
     paths, corr = [], []
     names = list(MEASURES)
     biases = report._biases(exp)
@@ -610,13 +714,16 @@ def _figures(exp, hist, table: dict, out: Path) -> tuple[list[Path], list[dict]]
     nrows = -(-len(names) // ncols)
     for fc, enc, rows in _groups(exp, hist, sorted(table)):
         fname = report.facet_name(fc)
-        title = f"{exp.name}: {report.facet_title(fc)}, {enc} ({len(rows)} replicas)"
-        perf = col("best_performance", rows)
-        bias = col("bias", rows)
+        units = _arenas(hist, rows)
+        count = (f"{len(rows)} replicas" if len(units) == len(rows)
+                 else f"{len(units)} arenas of {len(rows)} robots, each point an arena's mean")
+        title = f"{exp.name}: {report.facet_title(fc)}, {enc} ({count})"
+        perf = ucol("best_performance", units)
+        bias = ucol("bias", units)
         # each measure against bias
         fig, axes = plt.subplots(nrows, ncols, figsize=(3.0 * ncols, 2.6 * nrows), squeeze=False)
         for ax, name in zip(axes.ravel(), names):
-            y = col(name, rows)
+            y = ucol(name, units)
             data = [y[np.isclose(bias, b) & np.isfinite(y)] for b in biases]
             ax.boxplot([d if len(d) else [np.nan] for d in data], tick_labels=[str(b) for b in biases])
             ax.set_title(name, fontsize=8)
@@ -630,7 +737,7 @@ def _figures(exp, hist, table: dict, out: Path) -> tuple[list[Path], list[dict]]
         fig, axes = plt.subplots(nrows, ncols, figsize=(3.0 * ncols, 2.8 * nrows), squeeze=False,
                                  layout="constrained")
         for ax, name in zip(axes.ravel(), names):
-            y = col(name, rows)
+            y = ucol(name, units)
             rho, p, cnt = _spearman(y, perf)
             corr.append({**{report.short(k): v for k, v in fc.items()}, "encoding": enc, "measure": name,
                          "replicas": cnt, "rho": rho, "p_value": p})
@@ -709,7 +816,6 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
     run_dir = Path(run_dir)
     exp, hist, meta = rundir.load(run_dir)
     check_finished(run_dir, meta)
-    check_one_robot(exp, "analyse")
     trials = _int_setting("trials", trials, 1)
     history = _int_setting("history", history, 1)
     if estimator not in ESTIMATORS:
@@ -753,6 +859,7 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
         done: dict[int, dict] = {int(r): v for r, v in state["rows"].items()}
         timings: dict = state["timings"]
         best = report.best_performance(hist)
+        cells = exp.cells()
         opts = {"trials": trials, "history": history, "estimator": estimator, "surrogates": surrogates,
                 "derrida_samples": derrida_samples, "attractor_starts": attractor_starts, "max_steps": max_steps,
                 "internal_nodes": m, "phi_reason": phi_reason, "seed": seed, "strict": strict}
@@ -775,17 +882,23 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                 if stop_after is not None and new >= stop_after:
                     stopped = True
                     break
-                t0 = time.perf_counter()
-                starts = [rundir.replay_start(run_dir, exp, hist, r, "best") for r in chunk]
-                _Timer(timings).add("replay_start", time.perf_counter() - t0, len(chunk))
-                params = jax.tree.map(lambda *x: jnp.stack(x), *[s[0] for s in starts])
-                st0 = jax.tree.map(lambda *x: jnp.stack(x), *[s[1] for s in starts])
-                ticks = starts[0][2]
-                cols, fitness, _, _ = measure_batch(params, st0, ticks, chunk, opts, timings,
-                                                    bot=rundir.replay_bot(exp, hist, chunk[0]))
+                bot = rundir.replay_bot(exp, hist, chunk[0])
+                shared = arena_of_row(cells, hist, chunk[0])[3] > 1
+                if shared:  # robots that share an arena: the whole arena replayed, each row its robot's part
+                    params, st0, ticks, epochs, arena_fit, recorded = arena_streams(run_dir, exp, hist, chunk,
+                                                                                     trials, bot, timings)
+                else:
+                    t0 = time.perf_counter()
+                    starts = [rundir.replay_start(run_dir, exp, hist, r, "best") for r in chunk]
+                    _Timer(timings).add("replay_start", time.perf_counter() - t0, len(chunk))
+                    params = jax.tree.map(lambda *x: jnp.stack(x), *[s[0] for s in starts])
+                    st0 = jax.tree.map(lambda *x: jnp.stack(x), *[s[1] for s in starts])
+                    ticks, epochs, recorded = starts[0][2], [s[3] for s in starts], None
+                cols, fitness, _, _ = measure_batch(params, st0, ticks, chunk, opts, timings, bot=bot,
+                                                    recorded=recorded)
                 smp = samples or check_history(history, trials, ticks)
                 for i, r in enumerate(chunk[:real]):
-                    epoch = starts[i][3]
+                    epoch = int(epochs[i])
                     stored = np.float32(hist["fitness"][r, epoch])
                     got = np.float32(fitness[i, 0])
                     exact = bool(got == stored)
@@ -793,7 +906,16 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                         raise ReplayMismatch(
                             f"row {r}: the replayed best trial (trial {epoch + 1}) scored {float(got)!r}, but the "
                             f"run stored {float(stored)!r}; the replay is not exact, so no measure is written")
-                    if not np.float32(best[r]) == stored and not _never_beaten(exp, hist, r, best[r]):
+                    if shared:
+                        top, beaten = _arena_top(exp, hist, r)
+                        mean = float(arena_fit[i, 0])
+                        if (not np.isclose(mean, top, rtol=4 * np.finfo(np.float32).eps, atol=0) if beaten
+                                else epoch != 0):
+                            raise ReplayMismatch(
+                                f"row {r}: its arena's best trial (trial {epoch + 1}) replayed with a mean robot "
+                                f"fitness of {mean!r}, but the arena's best mean trial fitness in the history is "
+                                f"{top!r}")
+                    elif not np.float32(best[r]) == stored and not _never_beaten(exp, hist, r, best[r]):
                         raise ReplayMismatch(f"row {r}: the best trial (trial {epoch + 1}) stored fitness "
                                              f"{float(stored)!r}, but the replica's best performance is {best[r]!r}")
                     row = {"row": r, "n": int(hist["n"][r]), "bias": float(hist["bias"][r]),
@@ -802,7 +924,11 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                         if k in hist and k not in row:
                             v = hist[k][r]
                             row[k] = v.item() if hasattr(v, "item") else v
-                    row.update({"replica": int(hist["replica"][r]), "best_trial": epoch + 1,
+                    row["replica"] = int(hist["replica"][r])
+                    if "robot" in hist:
+                        row["robot"] = int(hist["robot"][r])
+                        row["arena_replay_fitness"] = float(arena_fit[i, 0]) if shared else float(got)
+                    row.update({"best_trial": epoch + 1,
                                 "best_performance": float(best[r]), "replay_fitness": float(got),
                                 "replay_exact": exact, "replay_fitness_mean": float(np.mean(fitness[i])),
                                 "trials_replayed": trials, "estimator": estimator, "history": history, **smp})
@@ -830,7 +956,12 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                             "internal_nodes": "the two output nodes, then their nearest upstream nodes not fed "
                                               "by a sensor (breadth first, lower index first), those that vary "
                                               "in the replay first",
-                            "phi_lag": 1, "te_source_history": 1},
+                            "phi_lag": 1, "te_source_history": 1,
+                            "several_robots": "a robot that shares its arena is replayed with its whole arena "
+                                              "from the arena's best trial (its robots' highest mean trial "
+                                              "fitness); each robot is a row, measured on its own streams; "
+                                              "the figures and correlations take each arena's mean over its "
+                                              "analysed robots as one sample"},
                 "columns": MEASURES}
         rundir.write_atomic(out / "analysis.json", json.dumps(info, indent=2, default=str))
         written.append(out / "analysis.json")
@@ -912,5 +1043,5 @@ def _jsonable(v):
     return str(v)
 
 
-__all__ = ["MEASURES", "ReplayMismatch", "analyse_run", "check_history", "internal_nodes_of", "measure_batch",
+__all__ = ["MEASURES", "ReplayMismatch", "analyse_run", "arena_of_row", "arena_streams", "check_history", "internal_nodes_of", "measure_batch",
            "resolve_internal_nodes", "row_keys", "select_rows", "sensor_count"]

@@ -210,12 +210,141 @@ def test_listed_poses_run_in_order():
     np.testing.assert_allclose(np.asarray(w.angle[0]), [0.0, math.pi / 2], atol=1e-7)
 
 
-def test_analyse_and_export_refuse_several_robots(swarm_run):
+AN = dict(history=1, trials=2, derrida_samples=50, attractor_starts=10, max_steps=200, batch=4, progress=False)
+
+
+@pytest.fixture(scope="module")
+def swarm_analysis(swarm_run):
+    """`analyse_run` on every row of the count = [1, 3] run (chunks of 4 rows: one chunk
+    holds rows of two arenas, and arena 1's robots straddle two chunks)."""
+    from bnjax.analyse import analyse_run
+
     tmp, _ = swarm_run
-    r = bnjax("analyse", str(tmp / "full"), "--out", str(tmp / "an"))
-    assert r.returncode != 0 and "robot.count = 3: `bnjax analyse` works on runs with one robot per arena" in r.stderr
+    analyse_run(tmp / "full", tmp / "analysis", **AN)
+    with open(tmp / "analysis" / "progress.json") as f:
+        import json
+
+        return {int(k): v for k, v in json.load(f)["rows"].items()}
+
+
+def test_analyse_measures_each_robot_of_a_shared_arena_on_its_own_streams(swarm_run, swarm_analysis):
+    """Every robot is a row, replayed with its whole arena from the arena's best trial: its
+    own stored fitness there bit for bit, the arena's mean the history's best mean; and a
+    robot's measures are those of its own network and streams (robot 1 of arena 1, measured
+    again from an independent `swarm.rollout` of the arena)."""
+    from bnjax import analyse, analysis
+
+    tmp, _ = swarm_run
+    out = tmp / "full"
+    exp, hist, _ = rundir.load(out)
+    rows = swarm_analysis
+    assert sorted(rows) == list(range(8))
+    for r, row in rows.items():
+        e = row["best_trial"] - 1
+        assert row["robot"] == hist["robot"][r] and row["replay_exact"]
+        assert np.float32(row["replay_fitness"]) == hist["fitness"][r, e]
+        arena = np.flatnonzero((hist["replica"] == hist["replica"][r]) & (hist["robot.count"] == hist["robot.count"][r]))
+        assert {rows[int(a)]["best_trial"] for a in arena} == {e + 1}  # one best trial per arena
+        means = hist["fitness"][arena, :8].astype(np.float64).mean(axis=0)
+        assert row["arena_replay_fitness"] == pytest.approx(means.max(), rel=1e-6)
+        if len(arena) == 1:
+            assert row["arena_replay_fitness"] == row["replay_fitness"]
+    # robot 1 of arena 1 (row 6), from scratch
+    params, start, ticks, epoch = rundir.replay_start(out, exp, hist, 6, "best")
+    st, recs = start, []
+    for _ in range(2):
+        st, _, _, rec = swarm.rollout(params, st, ticks, record=True)
+        recs.append(rec)
+    bits = np.concatenate([np.asarray(x.bits[:, 1]) for x in recs])
+    wheels = np.concatenate([np.asarray(x.wheels[:, 1]) for x in recs])
+    p1 = jax.tree.map(lambda x: x[1], params)
+    s1 = jax.tree.map(lambda x: x[1], start.robots)
+    rep = analysis.replay(p1, s1, bits)
+    np.testing.assert_array_equal(np.asarray(rep.wheels), wheels)
+    kw1 = jax.random.split(analyse.row_keys(0, 6)["wheels"], 3)[0]
+    want = {"sensitivity_open": analysis.average_sensitivity(p1.network),
+            "sensitivity_closed": analysis.closed_loop_sensitivity(p1.network, p1.coupling, rep, "visited"),
+            "sensor_alphabet": analysis.observed_alphabet(analyse.sensor_count(bits)),
+            "wheel_entropy_rate": analysis.entropy_rate(analysis.pack_bits(wheels), 4, 1, key=kw1,
+                                                        estimator="miller-madow").value}
+    for name, v in want.items():
+        assert rows[6][name] == pytest.approx(float(v), rel=1e-5, abs=1e-6), name
+    # the robots of an arena have their own networks: robot 0's open-loop sensitivity is not robot 1's here
+    p0 = jax.tree.map(lambda x: x[0], params)
+    assert rows[5]["sensitivity_open"] == pytest.approx(float(analysis.average_sensitivity(p0.network)), rel=1e-6)
+
+
+def test_swarm_correlations_take_an_arena_as_one_sample(swarm_run, swarm_analysis):
+    import csv
+
+    tmp, _ = swarm_run
+    with open(tmp / "analysis" / "correlations.csv", newline="") as f:
+        corr = list(csv.DictReader(f))
+    counts = {(c["count"], c["measure"]): int(c["replicas"]) for c in corr}
+    assert counts["3", "sensitivity_open"] == 2 and counts["1", "sensitivity_open"] == 2  # 2 arenas each
+    header = (tmp / "analysis" / "analysis.csv").read_text().splitlines()[0].split(",")
+    assert header[5:11] == ["replica", "robot", "best_trial", "best_performance", "replay_fitness",
+                            "arena_replay_fitness"]
+    for name in ("bias_n40_count3_direct.png", "performance_n40_count3_direct.png", "sensitivity_direct.png"):
+        assert (tmp / "analysis" / name).stat().st_size > 1000
+
+
+def test_swarm_rows_do_not_depend_on_the_chunks_or_the_selection(swarm_run, swarm_analysis):
+    """Rows 3, 4, 6 and 7 analysed alone (one chunk of two arenas' robots; the whole
+    analysis had them in two chunks) equal the same rows of the whole analysis, every
+    column."""
+    from bnjax.analyse import analyse_run
+
+    tmp, _ = swarm_run
+    analyse_run(tmp / "full", tmp / "some", rows="3-4,6-7", **AN)
+    import json
+
+    got = {int(k): v for k, v in json.loads((tmp / "some" / "progress.json").read_text())["rows"].items()}
+    assert sorted(got) == [3, 4, 6, 7]
+    for r in got:
+        assert json.dumps(got[r], sort_keys=True) == json.dumps(swarm_analysis[r], sort_keys=True), r
+
+
+def test_swarm_replays_that_miss_the_history_are_refused(swarm_run, tmp_path):
+    """A robot's stored fitness moved (every trial) misses its replay; the fitness of
+    another robot of the arena raised in every other trial moves the arena's best mean to
+    another trial, which the replay of the saved best trial then misses."""
+    import re
+    import shutil
+
+    from bnjax.analyse import ReplayMismatch, analyse_run
+
+    tmp, _ = swarm_run
+    _, hist, _ = rundir.load(tmp / "full")
+    with open(tmp / "analysis" / "progress.json") as f:
+        import json
+
+        e = json.load(f)["rows"]["3"]["best_trial"] - 1
+    for case in ("robot", "arena"):
+        bad = tmp_path / case
+        shutil.copytree(tmp / "full", bad, ignore=shutil.ignore_patterns("analysis*"))
+        with np.load(bad / "history.npz") as f:
+            h = {k: f[k].copy() for k in f.files}
+        if case == "robot":
+            h["fitness"][3] += np.float32(0.25)
+        else:
+            other = np.arange(8) != e
+            h["fitness"][4, other] += np.float32(1.0)
+        np.savez(bad / "history.npz", **h)
+        with pytest.raises(ReplayMismatch) as err:
+            analyse_run(bad, tmp_path / f"a_{case}", rows="3", **AN)
+        want = (r"row 3: the replayed best trial \(trial \d+\) scored" if case == "robot" else
+                r"row 3: its arena's best trial \(trial \d+\) replayed with a mean robot fitness of [0-9.e-]+, but "
+                r"the arena's best mean trial fitness in the history is [0-9.e-]+")
+        assert re.search(want, str(err.value)), str(err.value)
+        assert not (tmp_path / f"a_{case}" / "analysis.csv").exists()
+
+
+def test_export_refuses_several_robots(swarm_run):
+    tmp, _ = swarm_run
     r = bnjax("export", str(tmp / "full"), "--replica", "0", "--out", str(tmp / "ex"))
-    assert r.returncode != 0 and "robot.count = 3: `bnjax export`" in r.stderr
+    assert r.returncode != 0 and "robot.count = 3: `bnjax export` works on runs with one robot per arena" in r.stderr
+    assert "`bnjax analyse` replays whole arenas" in r.stderr
 
 
 def test_committed_swarm_configs_validate():
