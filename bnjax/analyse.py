@@ -521,18 +521,6 @@ def check_finished(run_dir: Path, meta: dict) -> None:
                          f"`bnjax resume {shlex.quote(str(run_dir))}` before analysing")
 
 
-def check_one_robot(exp, what: str) -> None:
-    """`bnjax export` takes one robot per arena: refuse several, naming the field (a robot
-    of a shared arena cannot be replayed alone, and an ARGoS export holds one foot-bot;
-    `bnjax analyse` replays whole arenas, `arena_streams`)."""
-    counts = sorted({c["robot.count"] for c in exp.cells()})
-    if counts != [1]:
-        raise ValueError(f"robot.count = {counts[-1]}: `bnjax {what}` works on runs with one robot per arena "
-                         f"(robot.count = 1); a robot that shares its arena depends on the others' moves, so it "
-                         f"cannot be replayed alone (`bnjax analyse` replays whole arenas and measures each "
-                         f"robot)")
-
-
 def select_rows(hist: dict, rows) -> list[int]:
     """Sorted distinct history rows: None (all), a spec string as `bnjax export --replica`
     takes ("3,7", "0-9,20", "best:N,BIAS,ENC", "median:N,BIAS,ENC", "cell:N,BIAS,ENC", or

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shlex
 import signal
@@ -22,6 +23,7 @@ commands:
   export DIR --replica R --out D
                          an ARGoS experiment (.argos), a Lua controller embedding the robot (network,
                          coupling, node values; fixed or --mode adapt) and a README, per replica
+                         (several robots per arena: the row's whole arena, one controller per robot)
   import-log EXPORT [--log F]
                          compare the log the exported controller wrote in ARGoS with bnjax's rollout
                          from the same start, tick by tick (first divergent tick, bits, fitness, pose)
@@ -127,15 +129,17 @@ def main(argv=None) -> int:
                        help="history rows (0-based, as in results.csv: '12', '3,7' or ranges '0-9,20'), "
                             "'best:N,BIAS,ENC' / 'median:N,BIAS,ENC' for the best or median replica of a cell, or "
                             "'cell:N,BIAS,ENC' for all its replicas")
-    p_exp.add_argument("--out", required=True, help="export directory (one subdirectory per replica)")
+    p_exp.add_argument("--out", required=True, help="export directory (one subdirectory per replica, rowR, or per arena of "
+                       "several robots, arenaFIRST-LAST)")
     p_exp.add_argument("--trial", choices=["best", "last"], default="best", help="which trial's robot to export")
     p_exp.add_argument("--mode", choices=["fixed", "adapt"], default="fixed",
                        help="run the fixed coupling, or go on adapting with the run's protocol")
     p_exp.add_argument("--noise", type=float, default=None,
                        help="reading noise for ARGoS (default: the run's; 0 gives exact import-log comparisons)")
     p_imp = sub.add_parser("import-log", help="compare an ARGoS log of an exported robot with bnjax")
-    p_imp.add_argument("export_dir", help="one replica's export directory (holding export.json)")
-    p_imp.add_argument("--log", default=None, help="the log file (default: EXPORT_DIR/bn_log.csv)")
+    p_imp.add_argument("export_dir", help="one replica's (or one arena's) export directory (holding export.json)")
+    p_imp.add_argument("--log", default=None, help="the log file (default: EXPORT_DIR/bn_log.csv); for an arena "
+                       "export, the directory holding its robots' logs bn_log_0.csv, ... (default: EXPORT_DIR)")
     p_rep = sub.add_parser("report", help="figures and statistics of a run directory")
     p_rep.add_argument("dir")
     p_rep.add_argument("--out", default=None, help="where to write (default DIR/report)")
@@ -215,8 +219,12 @@ def main(argv=None) -> int:
             _, hist, _ = rundir.load(args.dir)
             rows = export.pick_rows(hist, args.replica)
             for d in export.export_run(args.dir, rows, args.out, trial=args.trial, mode=args.mode, noise=args.noise):
-                print(f"wrote {d}: experiment.argos, bn_controller.lua, README.md (run: cd {shlex.quote(str(d))} && argos3 -c "
-                      "experiment.argos)")
+                m = json.loads((d / export.EXPORT_INFO).read_text()).get("robots", 1)
+                lua = (export.CONTROLLER_FILE if m == 1 else
+                       f"{export.robot_file(export.CONTROLLER_FILE, 0)} .. {export.robot_file(export.CONTROLLER_FILE, m - 1)}"
+                       f" ({m} robots of one arena)")
+                print(f"wrote {d}: {export.EXPERIMENT_FILE}, {lua}, {export.README_FILE} (run: cd {shlex.quote(str(d))} "
+                      f"&& argos3 -c {export.EXPERIMENT_FILE})")
         elif args.command == "import-log":
             from bnjax import export
 

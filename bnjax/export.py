@@ -17,6 +17,10 @@ What is written:
   three files written at once.
 - `read_log(path)` and `compare(log, record)`: the controller's optional per-step log
   read back, and compared with a bnjax `robot.Tick` record.
+- Several robots per arena (`export_run` on a robot that shares its arena): the whole
+  arena, `argos_experiment(..., poses=[...])` with foot-bots fb0.. in bnjax's robot order,
+  each with its own controller, log and robot.npz (`robot_file`); `import_log` compares
+  every robot's log with its part of the arena's `swarm.rollout` (`ArenaComparison`).
 
 Steps and ticks (the offset, precisely). ARGoS's loop, per simulation step s = 1, 2, ...:
 act (the command set in step s-1; none before step 1) -> physics -> sense -> the
@@ -96,9 +100,19 @@ EXPERIMENT_FILE = "experiment.argos"
 CONTROLLER_FILE = "bn_controller.lua"
 LOG_FILE = "bn_log.csv"
 README_FILE = "README.md"
+#: An arena of several robots (`robot.count` > 1) holds one controller, log and robot
+#: file per robot: `robot_file(name, j)` (bn_controller_0.lua, bn_log_0.csv, robot_0.npz, ...).
 #: The exported robot in bnjax's own terms (network, arena, coupling, sensing fields), so
 #: that `import-log` needs the export directory only, not the run it came from.
 ROBOT_FILE = "robot.npz"
+
+
+
+def robot_file(name: str, j: int) -> str:
+    """Robot j's file of an arena export: `name` with `_<j>` before its suffix."""
+    stem, dot, ext = name.rpartition(".")
+    return f"{stem}_{j}.{ext}" if dot else f"{name}_{j}"
+
 
 #: ARGoS's control rate for bnjax's dt = 0.1 s.
 TICKS_PER_SECOND = 10
@@ -211,7 +225,7 @@ def _check_start_pose(pose, boxes, cylinders, radius):
                      f"{c['index']} (centre {c['c'].tolist()}, radius {c['r']}) by more than 1 mm")
 
 
-def _arena_box(boxes, cylinders, pose, radius, size, center, height):
+def _arena_box(boxes, cylinders, poses, radius, size, center, height):
     if size is not None:
         size = tuple(float(v) for v in size)
         if len(size) != 3 or not all(v > 0 for v in size):
@@ -219,8 +233,8 @@ def _arena_box(boxes, cylinders, pose, radius, size, center, height):
         if center is None:
             center = (0.0, 0.0, size[2] / 2)
         return size, tuple(float(v) for v in center)
-    xs = [float(pose[0]) - radius, float(pose[0]) + radius]
-    ys = [float(pose[1]) - radius, float(pose[1]) + radius]
+    xs = [float(q[0]) + s * radius for q in poses for s in (-1, 1)]
+    ys = [float(q[1]) + s * radius for q in poses for s in (-1, 1)]
     for b in boxes:
         xs += [b["lo"][0], b["hi"][0]]
         ys += [b["lo"][1], b["hi"][1]]
@@ -238,8 +252,9 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
                      script: str = CONTROLLER_FILE, controller_id: str = "bn", positioning: bool = False,
                      visualization: bool = False, random_seed: int | None = None, arena_size=None,
                      arena_center=None, arena_height: float = 1.0, obstacle_height: float = OBSTACLE_HEIGHT,
-                     robot_radius: float = FOOTBOT.radius) -> str:
-    """The ARGoS 3 experiment file (`.argos` XML) of one foot-bot in `arena`.
+                     robot_radius: float = FOOTBOT.radius, poses=None, scripts=None) -> str:
+    """The ARGoS 3 experiment file (`.argos` XML) of one foot-bot in `arena`, or of
+    several (`poses`).
 
     Args:
       arena: a single `bnjax.arena.Arena` (boxes `<box>`, circles `<cylinder>`, all
@@ -259,24 +274,52 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
         obstacle and the robot, rounded out to the centimetre (3.1 x 3.1 m for
         `paper_arena()`, whose walls the released file lets stick 5 cm out of its 3 x 3 m
         arena; pass arena_size=(3, 3, 1) for the released file's numbers).
+      poses, scripts: several robots in one arena (M >= 1 poses, in bnjax's robot order;
+        `pose`, `script` unused): foot-bot `fb<j>` at poses[j], driven by its own
+        controller `<controller_id><j>` whose script is scripts[j] (default
+        `robot_file(CONTROLLER_FILE, j)`). ARGoS adds the entities to dynamics2d in the
+        file's order, the order bnjax's contact solver uses (docs/model.md).
     Raises:
-      ValueError naming the element that ARGoS cannot express, or a start pose that
+      ValueError naming the element that ARGoS cannot express, a start pose that
       overlaps an obstacle by more than CONTACT_SLACK (1 mm; a robot in contact overlaps
-      by a fraction of that).
+      by a fraction of that), or two robots' bodies that overlap by more than that.
     """
     boxes, cylinders = arena_elements(arena)
-    if len(pose) != 3 or not all(math.isfinite(float(v)) for v in pose):
-        raise ValueError(f"pose = {pose!r}: must be (x, y, heading) finite numbers (m, m, rad)")
+    several = poses is not None
+    if several:
+        poses = [tuple(p) for p in poses]
+        if not poses:
+            raise ValueError("poses = []: give at least one robot's pose")
+        scripts = list(scripts) if scripts is not None else [robot_file(CONTROLLER_FILE, j) for j in range(len(poses))]
+        if len(scripts) != len(poses):
+            raise ValueError(f"scripts: {len(scripts)} controller scripts for {len(poses)} poses")
+        robots = [(q, sc, f"{controller_id}{j}") for j, (q, sc) in enumerate(zip(poses, scripts))]
+    else:
+        robots = [(pose, script, controller_id)]
+    for j, (q, _, _) in enumerate(robots):
+        if len(q) != 3 or not all(math.isfinite(float(v)) for v in q):
+            name = f"poses[{j}]" if several else "pose"
+            raise ValueError(f"{name} = {q!r}: must be (x, y, heading) finite numbers (m, m, rad)")
     if not (math.isfinite(float(noise)) and 0 <= float(noise) <= 1):
         raise ValueError(f"noise = {noise!r}: the noise level must lie in [0, 1]")
-    _check_start_pose(pose, boxes, cylinders, robot_radius)
+    for q, _, _ in robots:
+        _check_start_pose(q, boxes, cylinders, robot_radius)
+    for a in range(len(robots)):
+        for b in range(a + 1, len(robots)):
+            (qa, _, _), (qb, _, _) = robots[a], robots[b]
+            gap = math.hypot(float(qa[0]) - float(qb[0]), float(qa[1]) - float(qb[1])) - 2 * robot_radius
+            if gap < -CONTACT_SLACK:
+                raise ValueError(f"poses[{a}] and poses[{b}]: the two foot-bots' bodies (radius {robot_radius} m) "
+                                 f"overlap by {-gap:.4g} m, more than 1 mm")
     length = experiment_length(trials, ticks)
-    size, center = _arena_box(boxes, cylinders, pose, robot_radius, arena_size, arena_center, arena_height)
+    size, center = _arena_box(boxes, cylinders, [q for q, _, _ in robots], robot_radius, arena_size, arena_center,
+                              arena_height)
     h = _dec(Decimal(repr(float(obstacle_height))))
     hz = _num(0)
 
     root = ET.Element("argos-configuration")
-    root.append(ET.Comment(f" Generated by bnjax.export: one foot-bot, {trials} trials x {ticks} ticks. "))
+    who = f"{len(robots)} foot-bots" if several else "one foot-bot"
+    root.append(ET.Comment(f" Generated by bnjax.export: {who}, {trials} trials x {ticks} ticks. "))
     fw = ET.SubElement(root, "framework")
     ET.SubElement(fw, "system", threads="0")
     exp = {"length": length, "ticks_per_second": str(TICKS_PER_SECOND)}
@@ -287,15 +330,16 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
     ET.SubElement(fw, "experiment", exp)
 
     ctrls = ET.SubElement(root, "controllers")
-    lua = ET.SubElement(ctrls, "lua_controller", id=controller_id)
-    act = ET.SubElement(lua, "actuators")
-    ET.SubElement(act, "differential_steering", implementation="default")
-    sens = ET.SubElement(lua, "sensors")
-    ET.SubElement(sens, "footbot_proximity", {"implementation": "default", "show_rays": "false",
-                                              "noise_level": _num(noise)})
-    if positioning:
-        ET.SubElement(sens, "positioning", implementation="default")
-    ET.SubElement(lua, "params", script=script)
+    for _, sc, cid in robots:
+        lua = ET.SubElement(ctrls, "lua_controller", id=cid)
+        act = ET.SubElement(lua, "actuators")
+        ET.SubElement(act, "differential_steering", implementation="default")
+        sens = ET.SubElement(lua, "sensors")
+        ET.SubElement(sens, "footbot_proximity", {"implementation": "default", "show_rays": "false",
+                                                  "noise_level": _num(noise)})
+        if positioning:
+            ET.SubElement(sens, "positioning", implementation="default")
+        ET.SubElement(lua, "params", script=sc)
 
     ar = ET.SubElement(root, "arena", size=_vec(*map(_num, size)), center=_vec(*map(_num, center)))
     for b in boxes:
@@ -305,10 +349,11 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
         el = ET.SubElement(ar, "cylinder", id=f"cylinder{c['index']}", radius=c["radius"], height=h,
                            movable="false")
         ET.SubElement(el, "body", position=_vec(*c["centre"], hz), orientation="0,0,0")
-    fb = ET.SubElement(ar, "foot-bot", id="fb0")
-    ET.SubElement(fb, "body", position=_vec(_num(pose[0]), _num(pose[1]), hz),
-                  orientation=_vec(_num(math.degrees(float(pose[2]))), "0", "0"))
-    ET.SubElement(fb, "controller", config=controller_id)
+    for j, (q, _, cid) in enumerate(robots):
+        fb = ET.SubElement(ar, "foot-bot", id=f"fb{j}")
+        ET.SubElement(fb, "body", position=_vec(_num(q[0]), _num(q[1]), hz),
+                      orientation=_vec(_num(math.degrees(float(q[2]))), "0", "0"))
+        ET.SubElement(fb, "controller", config=cid)
 
     pe = ET.SubElement(root, "physics_engines")
     ET.SubElement(pe, "dynamics2d", id="dyn2d")
@@ -847,14 +892,23 @@ end
 def readme_text(*, n: int, dual: bool, mode: str, trials: int, ticks: int, noise: float,
                 log_path: str | None = LOG_FILE, log_poses: bool = False, source: str | None = None,
                 wheel_speed: float = FOOTBOT.wheel_speed, experiment: str = EXPERIMENT_FILE,
-                controller: str = CONTROLLER_FILE) -> str:
-    """The export directory's README (Markdown): what is there and the exact command."""
+                controller: str = CONTROLLER_FILE, robots: int = 1) -> str:
+    """The export directory's README (Markdown): what is there and the exact command.
+    robots > 1: an arena export (`robot_file` names each robot's controller and log)."""
     length = experiment_length(trials, ticks)
-    what = (f"a foot-bot driven by a random Boolean network of n = {n} nodes, "
-            f"{'dual' if dual else 'direct'} encoding, coupling "
-            f"{'adapting online as in bnjax' if mode == 'adapt' else 'fixed'}")
+    coupling = f"coupling {'adapting online as in bnjax' if mode == 'adapt' else 'fixed'}"
+    if robots > 1:
+        what = (f"{robots} foot-bots in one arena, each driven by its own random Boolean network of n = {n} "
+                f"nodes, {'dual' if dual else 'direct'} encoding, {coupling}")
+        who = f"{robots} foot-bots `fb0` .. `fb{robots - 1}`"
+        ctrl = f"`{robot_file(controller, 0)}` .. `{robot_file(controller, robots - 1)}`"
+        logs = f"`{robot_file(log_path, 0)}` .. `{robot_file(log_path, robots - 1)}`" if log_path else ""
+    else:
+        what = (f"a foot-bot driven by a random Boolean network of n = {n} nodes, "
+                f"{'dual' if dual else 'direct'} encoding, {coupling}")
+        who, ctrl, logs = "one foot-bot", f"`{controller}`", f"`{log_path}`"
     lines = [
-        "# bnjax robot for ARGoS 3",
+        "# bnjax robot for ARGoS 3" if robots == 1 else "# bnjax robots for ARGoS 3",
         "",
         f"This directory runs, in the ARGoS 3 simulator, {what}" + (f" (exported from `{source}`)." if source else "."),
         "",
@@ -867,14 +921,14 @@ def readme_text(*, n: int, dual: bool, mode: str, trials: int, ticks: int, noise
         "",
         "| file | contents |",
         "|---|---|",
-        f"| `{experiment}` | the arena, one foot-bot, `footbot_proximity` (noise_level {_num(noise)}), "
+        f"| `{experiment}` | the arena, {who}, `footbot_proximity` (noise_level {_num(noise)}), "
         f"`dynamics2d`, 10 ticks/s, length {length} s = {trials} x {ticks} control steps |",
-        f"| `{controller}` | the Lua controller: the network, the coupling and the initial node values, "
-        "checked by `init()` |",
+        f"| {ctrl} | the Lua controller{'s, one per robot' if robots > 1 else ''}: the network, the coupling and "
+        "the initial node values, checked by `init()` |",
     ]
     if log_path:
-        lines.append(f"| `{log_path}` | written by the run: one CSV row per control step (format in "
-                     "`bnjax.export`'s module doc) |")
+        lines.append(f"| {logs} | written by the run: one CSV row per control step{' and robot' if robots > 1 else ''} "
+                     "(format in `bnjax.export`'s module doc) |")
     lines += [
         "",
         "Each control step does MODEL.md's step in ARGoS's order: readings, the fitness term with the previous",
@@ -886,6 +940,14 @@ def readme_text(*, n: int, dual: bool, mode: str, trials: int, ticks: int, noise
         "`robot.init_state` at the same pose and node values (readings, bits, the wheel bits that scored",
         "the step, fitness, pose), and the row's new command is `Tick[s].wheels`; `bnjax.export.read_log`",
         "and `bnjax.export.compare` do this and report the first divergent tick.",
+    ]
+    if robots > 1:
+        lines += [
+            "With several robots the rollout is the whole arena's (`swarm.init_state`, `swarm.rollout`), and",
+            "robot j's log is compared with robot j's part of it: `bnjax import-log` on this directory",
+            "compares every robot's.",
+        ]
+    lines += [
         "ARGoS draws its own reading noise, so bits agree tick for tick only with noise off on both sides",
         "(`noise_level=\"0\"` and a bnjax rollout with noise 0); with noise, compare distributions.",
     ]
@@ -1225,11 +1287,20 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     if meta.get("status") != "finished" or not (run_dir / "final.npz").exists():
         raise ValueError(f"{run_dir}: the run is not finished (status {meta.get('status')!r}); finish it with "
                          f"`bnjax resume {shlex.quote(str(run_dir))}` before exporting")
-    from bnjax.analyse import check_one_robot
+    from bnjax.analyse import arena_of_row
 
-    check_one_robot(exp, "export")
+    cells = exp.cells()
     planned = []  # every row's files are made (and checked) before any is written
+    arenas = set()
     for row in rows:
+        _, _, j, m = arena_of_row(cells, hist, row)
+        if m > 1:  # a robot that shares its arena: the whole arena, once
+            first = int(row) - j
+            if first not in arenas:
+                arenas.add(first)
+                planned.append(_plan_arena(run_dir, exp, hist, list(range(first, first + m)), out, trial=trial,
+                                           mode=mode, noise=noise, log=log))
+            continue
         params, start, ticks, epoch = rundir.replay_start(run_dir, exp, hist, row, trial)
         group = exp.programs()[int(hist["program"][row])]
         program = grid.program_of(group)
@@ -1258,15 +1329,71 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
         saved = dataclasses.replace(params, noise=np.asarray(level, np.float32))
         d = Path(out) / f"row{row}"
         _check_row_dir(d, json.loads(json.dumps(info)))
-        planned.append((d, texts, info, saved))
-    for d, texts, info, params in planned:
+        planned.append((d, texts, info, {ROBOT_FILE: saved}))
+    for d, texts, info, robots in planned:
         try:
             _write_texts(d, texts, log)
             (d / EXPORT_INFO).write_text(json.dumps(info, indent=1))
-            save_robot(d / ROBOT_FILE, params)
+            for name, params in robots.items():
+                save_robot(d / name, params)
         except OSError as e:
             raise rundir.RunDirError(f"cannot write {e.filename or d}: {e.strerror or e}") from None
     return [d for d, *_ in planned]
+
+
+def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: str, mode: str, noise, log: bool):
+    """The export of one arena of M robots (its history rows, in robot order): (directory
+    `out`/arena<first>-<last>, {file: text}, export.json's record, {robot file: params}).
+    Every robot starts at rest at its pose of the arena's `trial` ("best": the arena's best
+    trial, its robots' highest mean fitness; "last") with that trial's node values and
+    genome; each has its own controller, log and robot.npz (`robot_file`)."""
+    import jax
+
+    from bnjax import grid, rundir
+
+    first, last = rows[0], rows[-1]
+    params, start, ticks, epoch = rundir.replay_start(run_dir, exp, hist, first, trial)
+    program = grid.program_of(exp.programs()[int(hist["program"][first])])
+    cell = exp.cells()[int(hist["cell"][first])]
+    adapt = adapt_settings(program.protocol) if mode == "adapt" else {}
+    adapt.pop("ticks", None)
+    m = len(rows)
+    one = [jax.tree.map(lambda x, j=j: np.asarray(x[j]), params) for j in range(m)]
+    st = start.robots
+    poses = [(float(st.pos[j, 0]) + float(st.pos_lo[j, 0]), float(st.pos[j, 1]) + float(st.pos_lo[j, 1]),
+              float(st.heading[j]) + float(st.heading_lo[j])) for j in range(m)]
+    levels = {float(p.noise) for p in one}
+    if noise is None and len(levels) > 1:  # a cell's field: the same for its robots
+        raise ValueError(f"rows {first}-{last}: the robots' noise levels differ ({sorted(levels)}); give --noise")
+    level = levels.pop() if noise is None else float(noise)
+    e_last = int(hist["epochs_done"]) - 1
+    texts = {}
+    for j, (p, r) in enumerate(zip(one, rows)):
+        texts[robot_file(CONTROLLER_FILE, j)] = lua_controller(
+            p.network, np.asarray(p.coupling), np.asarray(st.nodes[j]), dual=bool(p.dual), mode=mode, ticks=ticks,
+            log_path=robot_file(LOG_FILE, j) if log else None, log_poses=log, saturation=float(p.saturation),
+            threshold=float(p.threshold), wheel_speed=float(p.wheel_speed),
+            best_fitness=float(hist["best_fitness"][r, e_last]), **adapt)
+    arena = jax.tree.map(np.asarray, one[0].arena)
+    texts[EXPERIMENT_FILE] = argos_experiment(arena, trials=int(cell["protocol.trials"]), ticks=ticks, poses=poses,
+                                              noise=level, positioning=log)
+    texts[README_FILE] = readme_text(n=int(hist["n"][first]), dual=bool(one[0].dual), mode=mode,
+                                     trials=int(cell["protocol.trials"]), ticks=ticks, noise=level,
+                                     log_path=LOG_FILE if log else None, log_poses=log,
+                                     source=f"{run_dir} rows {first}-{last}, trial {epoch + 1} ({trial})",
+                                     wheel_speed=float(one[0].wheel_speed), robots=m)
+    info = {"run": str(run_dir), "rows": rows, "robots": m, "n": int(hist["n"][first]),
+            "bias": float(hist["bias"][first]), "encoding": str(hist["encoding"][first]),
+            "replica": int(hist["replica"][first]), "trial": trial, "physics": program.protocol.physics,
+            "trial_index": epoch, "mode": mode, "poses": poses, "noise": level, "ticks": ticks,
+            "bot_wheel_speed": program.bot.wheel_speed,
+            "fitness_in_bnjax": [float(hist["fitness"][r, epoch]) for r in rows],
+            "nodes": np.asarray(st.nodes).tolist(), "couplings": np.asarray(params.coupling).tolist()}
+    d = Path(out) / f"arena{first}-{last}"
+    _check_row_dir(d, json.loads(json.dumps(info)))
+    saved = {robot_file(ROBOT_FILE, j): dataclasses.replace(jax.tree.map(lambda x, j=j: x[j], params),
+                                                            noise=np.asarray(level, np.float32)) for j in range(m)}
+    return d, texts, info, saved
 
 
 def _check_row_dir(d: Path, info: dict) -> None:
@@ -1283,6 +1410,9 @@ def _check_row_dir(d: Path, info: dict) -> None:
     if not d.is_dir():
         raise RunDirError(f"--out {d.parent}: {d} is a file, not a directory")
     ours = {EXPERIMENT_FILE, CONTROLLER_FILE, README_FILE, LOG_FILE, EXPORT_INFO, ROBOT_FILE}
+    if "robots" in info:  # an arena: each robot's controller, log and robot file
+        ours = {EXPERIMENT_FILE, README_FILE, EXPORT_INFO} | {
+            robot_file(f, j) for f in (CONTROLLER_FILE, LOG_FILE, ROBOT_FILE) for j in range(info["robots"])}
     foreign = sorted(p.name for p in d.iterdir() if p.name not in ours)
     if foreign:
         raise RunDirError(f"{d} holds other files ({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''}); "
@@ -1302,11 +1432,12 @@ def _check_row_dir(d: Path, info: dict) -> None:
             return isinstance(old[k], (int, float)) and np.float32(old[k]) == np.float32(info[k])
         return old[k] == info[k]
 
-    asked = ["row", "trial", "mode", "noise"]  # what the command chose: named alone when they differ
+    asked = ["row", "rows", "trial", "mode", "noise"]  # what the command chose: named alone when they differ
     rest = [k for k in info if k not in asked and k != "run"]  # what follows from it (another run's robot)
-    differ = [k for k in asked if k in old and not same(k)] or [k for k in rest if k in old and not same(k)]
+    differ = ([k for k in asked if k in old and (k not in info or not same(k))]
+              or [k for k in rest if k in old and not same(k)])
     if differ:
-        said = ", ".join(f"{k} = {old[k]!r} there, {info[k]!r} now" for k in differ[:3])
+        said = ", ".join(f"{k} = {old[k]!r} there, {info.get(k, '(none)')!r} now" for k in differ[:3])
         raise RunDirError(f"{d} holds another export ({said}{', ...' if len(differ) > 3 else ''}); "
                           "export into another --out")
 
@@ -1381,10 +1512,14 @@ def comparison_rollout(export_dir, steps: int):
         info = json.loads((d / EXPORT_INFO).read_text())
     except ValueError as e:
         raise ValueError(f"{d / EXPORT_INFO} is damaged ({e}); {fix}") from None
-    missing = [k for k in ("run", "row", "trial", "n", "pose", "nodes", "noise")
-               if not isinstance(info, dict) or k not in info]
+    arena = isinstance(info, dict) and "robots" in info
+    need = ("run", "rows", "robots", "trial", "n", "poses", "nodes", "noise") if arena else \
+        ("run", "row", "trial", "n", "pose", "nodes", "noise")
+    missing = [k for k in need if not isinstance(info, dict) or k not in info]
     if missing:
         raise ValueError(f"{d / EXPORT_INFO} is not an export's record (no {', '.join(missing)}); {fix}")
+    if arena:
+        return _arena_rollout(d, info, steps), info
     if (d / ROBOT_FILE).exists():
         params = load_robot(d / ROBOT_FILE)
     else:  # an export written before robot.npz existed: rebuild from its run
@@ -1406,12 +1541,67 @@ def comparison_rollout(export_dir, steps: int):
     return rec, info
 
 
-def import_log(export_dir, log_path=None) -> Comparison:
+def _arena_rollout(d: Path, info: dict, steps: int) -> list:
+    """bnjax's rollout of an arena export from its starting condition (every robot at rest
+    at its pose with its node values, the export's noise level): one `robot.Tick` record
+    of `steps` ticks per robot, robot j's part of the arena's `swarm.rollout`."""
+    import jax
+    import jax.numpy as jnp
+
+    from bnjax import robot, swarm
+
+    m = int(info["robots"])
+    files = [d / robot_file(ROBOT_FILE, j) for j in range(m)]
+    gone = [f.name for f in files if not f.is_file()]
+    if gone:
+        raise ValueError(f"{d}: the arena export lacks {', '.join(gone)}; export the arena again into another --out")
+    ps = [load_robot(f) for f in files]
+    params = jax.tree.map(lambda *x: jnp.stack(x), *ps)
+    params = dataclasses.replace(params, noise=jnp.full((m,), info["noise"], jnp.float32))
+    poses = np.asarray(info["poses"], np.float64)
+    nodes = np.asarray(info["nodes"], np.uint8)
+    if poses.shape != (m, 3) or nodes.shape != (m, int(info["n"])):
+        raise ValueError(f"{d / EXPORT_INFO}: poses {poses.shape} and nodes {nodes.shape} do not hold {m} robots "
+                         f"of n = {info['n']}; export the arena again into another --out")
+    st = swarm.init_state(jax.random.split(jax.random.key(0), m), int(info["n"]), poses, ps[0].arena)
+    st = dataclasses.replace(st, robots=dataclasses.replace(st.robots, nodes=jnp.asarray(nodes)))
+    _, _, _, rec = swarm.rollout(params, st, steps, record=True, bot=footbot_at(info["bot_wheel_speed"]))
+    rec = jax.tree.map(np.asarray, rec)
+    return [robot.Tick(rec.pos[:, j], rec.heading[:, j], rec.readings[:, j], rec.bits[:, j], rec.wheels[:, j],
+                       rec.fitness[:, j]) for j in range(m)]
+
+
+@dataclasses.dataclass(frozen=True)
+class ArenaComparison:
+    """Every robot's log of an arena export against its part of bnjax's arena rollout:
+    `robots[j]` is robot j's `Comparison`."""
+
+    robots: tuple[Comparison, ...]
+
+    @property
+    def ok(self) -> bool:
+        return all(c.ok for c in self.robots)
+
+    def summary(self) -> str:
+        return "\n".join(f"robot {j}: {c.summary()}" for j, c in enumerate(self.robots))
+
+
+def import_log(export_dir, log_path=None) -> Comparison | ArenaComparison:
     """Compare the log the exported controller wrote in ARGoS with bnjax's rollout from
-    the same starting condition, tick by tick (see `compare`)."""
+    the same starting condition, tick by tick (see `compare`). An arena export (several
+    robots): every robot's log (`robot_file(LOG_FILE, j)` in the export directory, or in
+    the directory `log_path`) against its part of the arena's rollout."""
     d = Path(export_dir)
+    if (d / EXPORT_INFO).is_file():
+        try:
+            info = json.loads((d / EXPORT_INFO).read_text())
+        except ValueError:
+            info = None  # comparison_rollout names the damage
+        if isinstance(info, dict) and "robots" in info:
+            return _import_arena_logs(d, info, log_path)
     if not (d / EXPORT_INFO).is_file():
-        rows = sorted(p.parent.name for p in d.glob(f"row*/{EXPORT_INFO}")) if d.is_dir() else []
+        rows = sorted(p.parent.name for p in [*d.glob(f"row*/{EXPORT_INFO}"), *d.glob(f"arena*/{EXPORT_INFO}")]) \
+            if d.is_dir() else []
         which = (f"it holds the exports {', '.join(rows[:5])}"
                  f"{', ...' if len(rows) > 5 else ''}: give one of them" if rows
                  else "give a row directory that `bnjax export` wrote, e.g. OUT/row12")
@@ -1428,3 +1618,20 @@ def import_log(export_dir, log_path=None) -> Comparison:
     steps = int(np.asarray(log["step"]).max()) + 1
     rec, info = comparison_rollout(d, steps)
     return compare(log, rec)
+
+
+def _import_arena_logs(d: Path, info: dict, log_dir) -> ArenaComparison:
+    where = d if log_dir is None else Path(log_dir)
+    if log_dir is not None and not where.is_dir():
+        raise ValueError(f"--log {log_dir}: an arena export compares every robot's log: give the directory that "
+                         f"holds {robot_file(LOG_FILE, 0)} .. {robot_file(LOG_FILE, int(info['robots']) - 1)}")
+    paths = [where / robot_file(LOG_FILE, j) for j in range(int(info["robots"]))]
+    gone = [p.name for p in paths if not p.is_file()]
+    if gone:
+        raise ValueError(f"{where}: no {', '.join(gone)}: run the export in ARGoS first (cd {shlex.quote(str(d))} && "
+                         f"argos3 -c {EXPERIMENT_FILE} writes every robot's log), or give their directory with --log")
+    logs = [read_log(p) for p in paths]
+    steps = max(int(np.asarray(lg["step"]).max()) for lg in logs) + 1
+    recs, _ = comparison_rollout(d, steps)
+    return ArenaComparison(tuple(compare(lg, rec) for lg, rec in zip(logs, recs)))
+

@@ -8,6 +8,9 @@ ARGoS the noise stream is ARGoS's and only the statistics can agree).
 
   python scripts/check_export.py results/export/best/row372 [more export dirs] [--ticks 2400]
 
+An arena export (several robots per arena) is checked robot by robot: each controller on
+its robot's part of the arena's rollout, every robot's log against it.
+
 Needs the development extras (lupa). Prints one line per export; exits 1 when any export
 is not an export directory or its log does not match.
 """
@@ -32,20 +35,34 @@ def check(d: Path, ticks: int) -> tuple[str, bool]:
     from bnjax import export
 
     if not (d / export.EXPORT_INFO).is_file():
-        return f"{d}: not an export directory (no {export.EXPORT_INFO}; `bnjax export` writes one per row)", False
+        return f"{d}: not an export directory (no {export.EXPORT_INFO}; `bnjax export` writes one per row or arena)", False
     info = json.loads((d / export.EXPORT_INFO).read_text())
-    rec, _ = export.comparison_rollout(d, ticks)
-    rec = type(rec)(*[np.asarray(x) for x in rec])
+    recs, _ = export.comparison_rollout(d, ticks)
+    arena = "robots" in info  # several robots: one record, controller and log per robot
+    recs = recs if arena else [recs]
     with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / "log.csv"
-        src = (d / export.CONTROLLER_FILE).read_text().replace(f'"{export.LOG_FILE}"', json.dumps(str(log)))
-        lua = LuaRobot(src, positioning="quaternion")
-        lua.init()
-        lua.run(rec.readings, poses=np.concatenate([rec.pos, rec.heading[:, None]], axis=1))
-        lua.g.destroy()
-        cmp = export.import_log(d, log)
-    return (f"{d}: n = {info['n']}, bias {info['bias']}, replica {info['replica']}, mode {info['mode']}, "
-            f"noise {info['noise']}: {ticks} ticks, {cmp.summary().splitlines()[0]}"), cmp.ok
+        names = ([(export.robot_file(export.CONTROLLER_FILE, j), export.robot_file(export.LOG_FILE, j))
+                  for j in range(info["robots"])] if arena else [(export.CONTROLLER_FILE, export.LOG_FILE)])
+        for rec, (ctrl, logname) in zip(recs, names):
+            rec = type(rec)(*[np.asarray(x) for x in rec])
+            log = Path(tmp) / logname
+            src = (d / ctrl).read_text().replace(f'"{logname}"', json.dumps(str(log)))
+            lua = LuaRobot(src, positioning="quaternion")
+            lua.init()
+            lua.run(rec.readings, poses=np.concatenate([rec.pos, rec.heading[:, None]], axis=1))
+            lua.g.destroy()
+        cmp = export.import_log(d, tmp if arena else Path(tmp) / export.LOG_FILE)
+    what = f"{info['robots']} robots of one arena, " if arena else ""
+    lines = cmp.summary().splitlines()
+    said = lines[0]
+    if arena and cmp.ok:
+        worst = max(c.max_fitness_diff for c in cmp.robots)
+        said = (f"every robot: {cmp.robots[0].ticks_compared} ticks compared, identical sensor and wheel bits; "
+                f"fitness within {worst:.3g}")
+    elif arena:
+        said = "; ".join(line for line in lines if "divergence" in line)
+    return (f"{d}: {what}n = {info['n']}, bias {info['bias']}, replica {info['replica']}, mode {info['mode']}, "
+            f"noise {info['noise']}: {ticks} ticks, {said}"), cmp.ok
 
 
 def main(argv=None) -> int:

@@ -340,11 +340,107 @@ def test_swarm_replays_that_miss_the_history_are_refused(swarm_run, tmp_path):
         assert not (tmp_path / f"a_{case}" / "analysis.csv").exists()
 
 
-def test_export_refuses_several_robots(swarm_run):
+def test_export_writes_the_whole_arena_and_import_log_compares_every_robot(swarm_run, tmp_path):
+    """`bnjax export --replica` of a robot that shares its arena exports the arena: every
+    robot at its pose of the arena's best trial, each with its own controller and robot
+    file. Each controller, run in a real Lua interpreter on its robot's readings of the
+    arena's rollout (a stand-in for ARGoS), writes a log that `import-log` accepts robot by
+    robot; a log that parts from bnjax is named by robot and step."""
+    import json
+    import xml.etree.ElementTree as ET
+
+    pytest.importorskip("lupa")
+    from test_export import LuaRobot
+
+    from bnjax import export
+
     tmp, _ = swarm_run
-    r = bnjax("export", str(tmp / "full"), "--replica", "0", "--out", str(tmp / "ex"))
-    assert r.returncode != 0 and "robot.count = 3: `bnjax export` works on runs with one robot per arena" in r.stderr
-    assert "`bnjax analyse` replays whole arenas" in r.stderr
+    out = tmp / "full"
+    r = bnjax("export", str(out), "--replica", "3,4", "--out", str(tmp_path / "x"), "--noise", "0")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("wrote") == 1 and "(3 robots of one arena)" in r.stdout  # one arena, exported once
+    d = tmp_path / "x" / "arena2-4"
+    info = json.loads((d / "export.json").read_text())
+    assert info["rows"] == [2, 3, 4] and info["robots"] == 3 and info["noise"] == 0.0
+    exp, hist, _ = rundir.load(out)
+    params, start, ticks, epoch = rundir.replay_start(out, exp, hist, 3, "best")
+    assert info["trial_index"] == epoch and info["fitness_in_bnjax"] == [float(x) for x in hist["fitness"][2:5, epoch]]
+    root = ET.parse(d / "experiment.argos").getroot()
+    bots = root.findall("arena/foot-bot")
+    assert [b.get("id") for b in bots] == ["fb0", "fb1", "fb2"]
+    assert [b.find("controller").get("config") for b in bots] == ["bn0", "bn1", "bn2"]
+    assert [c.find("params").get("script") for c in root.findall("controllers/lua_controller")] == [
+        "bn_controller_0.lua", "bn_controller_1.lua", "bn_controller_2.lua"]
+    for j, b in enumerate(bots):
+        x, y, _ = map(float, b.find("body").get("position").split(","))
+        want = np.asarray(start.robots.pos[j], np.float64) + np.asarray(start.robots.pos_lo[j], np.float64)
+        assert (x, y) == pytest.approx(tuple(want), abs=1e-12)
+        p_exp = export.load_robot(d / f"robot_{j}.npz")
+        p_run = jax.tree.map(lambda v, j=j: v[j], params)
+        np.testing.assert_array_equal(np.asarray(p_exp.coupling), np.asarray(p_run.coupling))
+        np.testing.assert_array_equal(np.asarray(p_exp.network.tables), np.asarray(p_run.network.tables))
+    # the stand-in for ARGoS: each robot's controller on its part of the arena's rollout
+    recs, _ = export.comparison_rollout(d, 2 * ticks)
+    assert len(recs) == 3 and not np.array_equal(recs[0].pos, recs[1].pos)
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for j, rec in enumerate(recs):
+        src = (d / f"bn_controller_{j}.lua").read_text()
+        assert f'"bn_log_{j}.csv"' in src
+        lua = LuaRobot(src.replace(f'"bn_log_{j}.csv"', json.dumps(str(logs / f"bn_log_{j}.csv"))),
+                       positioning="quaternion")
+        lua.init()
+        lua.run(rec.readings, poses=np.concatenate([rec.pos, rec.heading[:, None]], axis=1))
+        lua.g.destroy()
+    r = bnjax("import-log", str(d), "--log", str(logs))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert [line.split(":")[0] for line in r.stdout.splitlines()] == ["robot 0", "robot 1", "robot 2"]
+    # robot 1's log parted from bnjax at step 31
+    path = logs / "bn_log_1.csv"
+    lines = path.read_text().splitlines()
+    head = [i for i, line in enumerate(lines) if not line.startswith("#")][0]
+    cols = lines[head].split(",")
+    row = lines[head + 31].split(",")
+    row[cols.index("wl")] = str(1 - int(row[cols.index("wl")]))
+    lines[head + 31] = ",".join(row)
+    path.write_text("\n".join(lines) + "\n")
+    r = bnjax("import-log", str(d), "--log", str(logs))
+    got = r.stdout.splitlines()
+    assert r.returncode == 1 and "divergence" not in got[0] + got[2] and "ARGoS step 31" in got[1], r.stdout
+    # no logs yet: named, every robot's
+    r = bnjax("import-log", str(d))
+    assert r.returncode == 2 and "no bn_log_0.csv, bn_log_1.csv, bn_log_2.csv" in r.stderr, r.stderr
+    # scripts/check_export.py does the stand-in's round trip for any export, arenas too
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("check_export", Path(__file__).parents[1] / "scripts" / "check_export.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    line, ok = mod.check(d, 2 * ticks)
+    assert ok and "3 robots of one arena" in line and "every robot: 120 ticks compared" in line, line
+
+
+def test_an_arena_export_is_never_overwritten_by_another(swarm_run, tmp_path):
+    tmp, _ = swarm_run
+    x = tmp_path / "x"
+    assert bnjax("export", str(tmp / "full"), "--replica", "5", "--out", str(x)).returncode == 0
+    assert bnjax("export", str(tmp / "full"), "--replica", "7", "--out", str(x)).returncode == 0  # the same arena
+    r = bnjax("export", str(tmp / "full"), "--replica", "6", "--trial", "last", "--out", str(x))
+    assert r.returncode == 2 and "arena5-7 holds another export (trial = 'best' there, 'last' now)" in r.stderr
+
+
+def test_robots_of_an_arena_export_may_touch_but_not_overlap():
+    from bnjax import arena as ar
+    from bnjax import export
+
+    a = ar.paper_arena()
+    two = 2 * 0.085036758
+    export.argos_experiment(a, trials=1, ticks=10, poses=[(-1.2, -1.2, 0.0), (-1.2 + two, -1.2, 0.0)])
+    with pytest.raises(ValueError, match=r"poses\[0\] and poses\[1\]: the two foot-bots' bodies .* overlap by "):
+        export.argos_experiment(a, trials=1, ticks=10, poses=[(-1.2, -1.2, 0.0), (-1.2 + two - 0.002, -1.2, 0.0)])
+    with pytest.raises(ValueError, match=r"poses\[1\] = \(1.0, 2.0\): must be \(x, y, heading\)"):
+        export.argos_experiment(a, trials=1, ticks=10, poses=[(-1.2, -1.2, 0.0), (1.0, 2.0)])
 
 
 def test_committed_swarm_configs_validate():
