@@ -6,8 +6,10 @@ state and genome (`rundir.replay_start`); with `trials` > 1 the robot then goes 
 the same coupling for `trials` - 1 more trials (the state carries over, as in a life), and
 the streams of all replayed trials are concatenated. The replayed first trial's fitness
 must equal the stored one (bit for bit, or to float32 rounding); anything else raises
-`ReplayMismatch`. Columns, defaults and costs: `docs/analysis.md`, section "The `bnjax
-analyse` command".
+`ReplayMismatch`. A robot that shares its arena (`robot.count` > 1) is replayed with its
+whole arena from the arena's best trial and measured on its own streams (`arena_streams`;
+docs/analysis.md, "Several robots per arena"). Columns, defaults and costs:
+`docs/analysis.md`, section "The `bnjax analyse` command".
 
 This module is the one owner of the analysis directory's format (default RUN_DIR/analysis):
   .lock               pid, host, time and command of the analysing process (exclusive)
@@ -623,8 +625,8 @@ def _columns(exp, surrogates) -> list[str]:
     extra = [k for k in exp.axes if k not in cfg.KEY_FIELDS]
     several = ["robot", "arena_replay_fitness"] if any(c["robot.count"] > 1 for c in exp.cells()) else []
     head = ["row", "n", "bias", "encoding", *extra, "replica", *several[:1], "best_trial", "best_performance",
-            "replay_fitness", *several[1:], "replay_exact", "replay_fitness_mean", "trials_replayed", "stream_ticks", "estimator", "history",
-            "samples_rate", "samples_pi", "samples_te", "samples_phi"]
+            "replay_fitness", *several[1:], "replay_exact", "replay_fitness_mean", "trials_replayed", "stream_ticks",
+            "estimator", "history", "samples_rate", "samples_pi", "samples_te", "samples_phi"]
     meas = ["sensitivity_open", "derrida_open_slope", "attractors_found", "attractor_transient_mean",
             "attractor_cycle_mean", "attractor_capped", "attractor_starts", "sensitivity_closed",
             "sensitivity_closed_uniform", "derrida_closed_slope", "derrida_closed_reason", "overwrite_fraction",
@@ -944,13 +946,13 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                             "internal_nodes": "the two output nodes, then their nearest upstream nodes not fed "
                                               "by a sensor (breadth first, lower index first), those that vary "
                                               "in the replay first",
-                            "phi_lag": 1, "te_source_history": 1,
-                            "several_robots": "a robot that shares its arena is replayed with its whole arena "
-                                              "from the arena's best trial (its robots' highest mean trial "
-                                              "fitness); each robot is a row, measured on its own streams; "
-                                              "the figures and correlations take each arena's mean over its "
-                                              "analysed robots as one sample"},
+                            "phi_lag": 1, "te_source_history": 1},
                 "columns": MEASURES}
+        if "robot" in hist:
+            info["choices"]["several_robots"] = (
+                "a robot that shares its arena is replayed with its whole arena from the arena's best trial (its "
+                "robots' highest mean trial fitness); each robot is a row, measured on its own streams; the "
+                "figures and correlations take each arena's mean over its analysed robots as one sample")
         rundir.write_atomic(out / "analysis.json", json.dumps(info, indent=2, default=str))
         written.append(out / "analysis.json")
         if stopped or not finished:
@@ -1031,5 +1033,5 @@ def _jsonable(v):
     return str(v)
 
 
-__all__ = ["MEASURES", "ReplayMismatch", "analyse_run", "arena_of_row", "arena_streams", "check_history", "internal_nodes_of", "measure_batch",
-           "resolve_internal_nodes", "row_keys", "select_rows", "sensor_count"]
+__all__ = ["MEASURES", "ReplayMismatch", "analyse_run", "arena_of_row", "arena_streams", "check_history",
+           "internal_nodes_of", "measure_batch", "resolve_internal_nodes", "row_keys", "select_rows", "sensor_count"]

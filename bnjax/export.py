@@ -1274,7 +1274,9 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     (`out`/row<R>): the robot of its `trial` ("best" or "last") with that trial's genome,
     starting at rest at that trial's start pose with that trial's node values, in the
     run's arena, for the run's experiment length. `noise`: the reading noise to give
-    ARGoS (default: the run's; 0 makes `import-log` comparisons exact).
+    ARGoS (default: the run's; 0 makes `import-log` comparisons exact). A row whose robot
+    shares its arena (`robot.count` > 1) exports the whole arena once, however many of its
+    rows are given, into `out`/arena<first>-<last> (`_plan_arena`).
     Raises ValueError for an unfinished run, a replica that does not exist, or an arena,
     mechanism or start pose the exporter cannot express (naming it), and RunDirError for
     an --out that is a file or a row directory that holds another export or other files
