@@ -277,8 +277,10 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
       poses, scripts: several robots in one arena (M >= 1 poses, in bnjax's robot order;
         `pose`, `script` unused): foot-bot `fb<j>` at poses[j], driven by its own
         controller `<controller_id><j>` whose script is scripts[j] (default
-        `robot_file(CONTROLLER_FILE, j)`). ARGoS adds the entities to dynamics2d in the
-        file's order, the order bnjax's contact solver uses (docs/model.md).
+        `robot_file(CONTROLLER_FILE, j)`). ARGoS adds the arena's entities in the file's
+        order (`CSpace::Init` iterates the `<arena>` children in order; argos3
+        src/core/simulator/space/space.cpp), so fb<j> is bnjax's robot j, the order
+        bnjax's contact solver uses (docs/model.md).
     Raises:
       ValueError naming the element that ARGoS cannot express, a start pose that
       overlaps an obstacle by more than CONTACT_SLACK (1 mm; a robot in contact overlaps

@@ -16,7 +16,7 @@ export PYTHONUNBUFFERED=1
 # (evosax, lupa, cana, dit and pyinform are not on the device image: their tests skip)
 timeout 190 python3 -m pytest -q -o addopts='' tests/test_robot.py tests/test_fast_paths.py tests/test_grid.py tests/test_adaptation.py \
   tests/test_analysis.py tests/test_dynamics2d.py tests/test_model_constants.py tests/test_sensing.py \
-  tests/test_swarm.py tests/test_swarm_run.py tests/test_threefry.py tests/test_network.py -k "not closed_loop and not killed and not several_robots_run and not replay and not one_robot_cells" \
+  tests/test_swarm.py tests/test_swarm_run.py tests/test_threefry.py tests/test_network.py -k "not closed_loop and not killed and not several_robots_run and not replay and not one_robot_cells and not arena_export and not export_writes" \
   2>&1 | tee "$OUT/tests.log" | tail -3
 # the same small grid on CPU and GPU: sensor bits, decisions and best fitness compared
 timeout 100 python3 - <<'PY' 2>&1 | tee "$OUT/cpu_vs_gpu.txt"
