@@ -252,7 +252,7 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
                      script: str = CONTROLLER_FILE, controller_id: str = "bn", positioning: bool = False,
                      visualization: bool = False, random_seed: int | None = None, arena_size=None,
                      arena_center=None, arena_height: float = 1.0, obstacle_height: float = OBSTACLE_HEIGHT,
-                     robot_radius: float = FOOTBOT.radius, poses=None, scripts=None) -> str:
+                     robot_radius: float = FOOTBOT.radius, poses=None, scripts=None, reach: float = 0.0) -> str:
     """The ARGoS 3 experiment file (`.argos` XML) of one foot-bot in `arena`, or of
     several (`poses`).
 
@@ -281,6 +281,10 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
         order (`CSpace::Init` iterates the `<arena>` children in order; argos3
         src/core/simulator/space/space.cpp), so fb<j> is bnjax's robot j, the order
         bnjax's contact solver uses (docs/model.md).
+      reach: how far (m) a robot may drive from its start pose in the experiment: the
+        default `<arena>` box then holds every pose +- (radius + reach). For an arena
+        without walls (`export_run` gives wheel speed x the experiment's length): ARGoS
+        stops with a fatal error ("out of bounds") when a robot leaves its `<arena>`.
     Raises:
       ValueError naming the element that ARGoS cannot express, a start pose that
       overlaps an obstacle by more than CONTACT_SLACK (1 mm; a robot in contact overlaps
@@ -314,8 +318,10 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
                 raise ValueError(f"poses[{a}] and poses[{b}]: the two foot-bots' bodies (radius {robot_radius} m) "
                                  f"overlap by {-gap:.4g} m, more than 1 mm")
     length = experiment_length(trials, ticks)
-    size, center = _arena_box(boxes, cylinders, [q for q, _, _ in robots], robot_radius, arena_size, arena_center,
-                              arena_height)
+    if not (math.isfinite(float(reach)) and float(reach) >= 0):
+        raise ValueError(f"reach = {reach!r}: must be a finite distance >= 0 (m)")
+    size, center = _arena_box(boxes, cylinders, [q for q, _, _ in robots], robot_radius + float(reach), arena_size,
+                              arena_center, arena_height)
     h = _dec(Decimal(repr(float(obstacle_height))))
     hz = _num(0)
 
@@ -976,12 +982,12 @@ def write_export(out_dir, *, network, arena, coupling, trials: int, ticks: int =
 
 
 def _export_texts(*, network, arena, coupling, trials, ticks, nodes0, pose, dual, noise, mode, log, log_poses,
-                  source, **controller_kw) -> dict[str, str]:
+                  source, reach=0.0, **controller_kw) -> dict[str, str]:
     """The three files of `write_export` as text, {file name: text}; every ValueError of
     a bad input is raised here, before anything is written."""
     n = int(np.asarray(network.inputs).shape[0])
     poses = log and log_poses
-    xml = argos_experiment(arena, trials=trials, ticks=ticks, pose=pose, noise=noise, positioning=poses)
+    xml = argos_experiment(arena, trials=trials, ticks=ticks, pose=pose, noise=noise, positioning=poses, reach=reach)
     lua = lua_controller(network, coupling, nodes0, dual=dual, mode=mode, ticks=ticks,
                          log_path=LOG_FILE if log else None, log_poses=poses, **controller_kw)
     text = readme_text(n=n, dual=dual, mode=mode, trials=trials, ticks=ticks, noise=noise,
@@ -1321,7 +1327,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
                               saturation=float(params.saturation), threshold=float(params.threshold),
                               wheel_speed=float(params.wheel_speed),
                               best_fitness=float(hist["best_fitness"][row, int(hist["epochs_done"]) - 1]),
-                              **adapt)
+                              reach=open_reach(cell, float(params.wheel_speed)), **adapt)
         info = {"run": str(run_dir), "row": row, "n": int(hist["n"][row]), "bias": float(hist["bias"][row]),
                 "encoding": str(hist["encoding"][row]), "replica": int(hist["replica"][row]), "trial": trial,
                 "physics": program.protocol.physics,
@@ -1343,6 +1349,15 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
         except OSError as e:
             raise rundir.RunDirError(f"cannot write {e.filename or d}: {e.strerror or e}") from None
     return [d for d, *_ in planned]
+
+
+def open_reach(cell: dict, wheel_speed: float) -> float:
+    """How far (m) a robot may drive in an exported experiment whose arena has no walls
+    (`arena.layout = "none"`): wheel speed x the experiment's length (trials x ticks x
+    0.1 s), the most it can cover; 0 for a walled layout, which holds it in."""
+    if cell["arena.layout"] != "none":
+        return 0.0
+    return float(wheel_speed) * int(cell["protocol.trials"]) * int(cell["protocol.ticks"]) / TICKS_PER_SECOND
 
 
 def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: str, mode: str, noise, log: bool):
@@ -1379,8 +1394,9 @@ def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: 
             threshold=float(p.threshold), wheel_speed=float(p.wheel_speed),
             best_fitness=float(hist["best_fitness"][r, e_last]), **adapt)
     arena = jax.tree.map(np.asarray, one[0].arena)
+    speed = max(float(p.wheel_speed) for p in one)
     texts[EXPERIMENT_FILE] = argos_experiment(arena, trials=int(cell["protocol.trials"]), ticks=ticks, poses=poses,
-                                              noise=level, positioning=log)
+                                              noise=level, positioning=log, reach=open_reach(cell, speed))
     texts[README_FILE] = readme_text(n=int(hist["n"][first]), dual=bool(one[0].dual), mode=mode,
                                      trials=int(cell["protocol.trials"]), ticks=ticks, noise=level,
                                      log_path=LOG_FILE if log else None, log_poses=log,
@@ -1541,7 +1557,8 @@ def comparison_rollout(export_dir, steps: int):
         own = float(params.wheel_speed)
         speed = FOOTBOT.wheel_speed if np.float32(own) == np.float32(FOOTBOT.wheel_speed) else own
     bot = footbot_at(speed)
-    _, _, rec = robot.rollout(params, st, steps, record=True, bot=bot)
+    # the pose is the run's own (in an arena without walls, possibly beyond its obstacles)
+    _, _, rec = robot.rollout(params, st, steps, record=True, bot=bot, bounds=False)
     return rec, info
 
 

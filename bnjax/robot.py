@@ -399,12 +399,16 @@ def tick(params: Params, state: State, widx: jax.Array | None = None, bot: FootB
     return new, Tick(new.pos, new.heading, r, bits, new.wheels, f)
 
 
-def rollout(params: Params, state: State, ticks: int, record: bool = False, bot: FootBot = FOOTBOT):
+def rollout(params: Params, state: State, ticks: int, record: bool = False, bot: FootBot = FOOTBOT, *,
+            bounds: bool | None = None):
     """Run `ticks` ticks with a fixed coupling (one trial) as a `lax.scan` (jitted).
 
     Args:
       params, state: one robot's (vmap `_rollout` for a batch, as `bnjax.adaptation` does).
       ticks: T >= 1, an integer (static). record: also return the per-tick `Tick` stack.
+      bounds: refuse a pose outside the obstacles' bounding box (`check_pose`; None: for
+        a placed, unprimed state only; False: never, for a pose a run reached in an
+        arena without walls and placed there again, as an ARGoS export does).
     Returns:
       (state, fitness, trajectory): fitness is the mean of f over the T ticks (float32);
       trajectory is a `Tick` of arrays with a leading T axis, or None.
@@ -418,22 +422,30 @@ def rollout(params: Params, state: State, ticks: int, record: bool = False, bot:
     if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((params, state))):
         make_params(params.network, params.arena, params.coupling, params.dual, params.noise, params.saturation,
                     params.threshold, params.wheel_speed, bot)
-        check_pose(state, params.arena, bot)
+        check_pose(state, params.arena, bot, bounds=bounds)
     return _rollout_jit(params, state, int(ticks), record, bot)
 
 
-def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT) -> None:
+def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT, *, bounds: bool | None = None) -> None:
     """Raise ValueError for a concrete pose that is not finite, lies outside the arena's
     obstacles' bounding box (`arena.bounding_box`: boxes and circles), or overlaps an
     obstacle by more than 1 mm (a robot in contact overlaps by a fraction of a
-    millimetre; more means it was placed inside)."""
+    millimetre; more means it was placed inside).
+
+    `bounds` None: the bounding box is checked for a placed state only (`primed` False: a
+    life's start, where `config` asks the same of a start pose). A state the simulation
+    itself reached (primed) may lie outside it: in an arena without walls a robot drives
+    wherever its wheels take it, and a replay of a later trial starts where it was (bnjax
+    report once refused every such replay). True / False: always / never."""
     p = np.asarray(state.pos, np.float64) + np.asarray(state.pos_lo, np.float64)
     h = float(state.heading)
     if not (np.isfinite(p).all() and np.isfinite(h)):
         raise ValueError(f"pose = ({p[0]}, {p[1]}, {h}): x, y and heading must be finite")
     lo_b, hi_b = np.asarray(arena.box_lo, np.float64), np.asarray(arena.box_hi, np.float64)
     cc, cr = np.asarray(arena.circle_centre, np.float64), np.asarray(arena.circle_radius, np.float64)
-    if len(lo_b) or len(cr):
+    if bounds is None:
+        bounds = not bool(np.asarray(state.primed))
+    if (len(lo_b) or len(cr)) and bounds:
         lo, hi = (np.asarray(v, np.float64) for v in bounding_box(arena))
         if np.any(p < lo) or np.any(p > hi):
             raise ValueError(f"pose ({p[0]:.4f}, {p[1]:.4f}) lies outside the arena, the bounding box "

@@ -631,6 +631,22 @@ def test_custom_arena_experiment():
     assert root.find("visualization/qt-opengl") is not None
 
 
+def test_an_open_arena_holds_the_robots_reach():
+    """Without walls the `<arena>` box holds every pose +- (R + reach); walls hold the robot in."""
+    from bnjax.arena import make_arena
+
+    root = ET.fromstring(export.argos_experiment(make_arena(circles=[(0.0, 0.0, 0.1)]), trials=2, ticks=10,
+                                                 pose=(0.5, 0.5, 0.0), reach=1.0))
+    ar = root.find("arena")
+    assert ar.get("size") == "2.18,2.18,1" and ar.get("center") == "0.5,0.5,0.5"  # [-0.59, 1.59] each way
+    cell = {"arena.layout": "none", "protocol.trials": 4, "protocol.ticks": 300}
+    assert export.open_reach(cell, 0.05) == pytest.approx(6.0)
+    assert export.open_reach({**cell, "arena.layout": "walls"}, 0.05) == 0.0
+    with pytest.raises(ValueError, match=r"reach = -1.0: must be a finite distance >= 0"):
+        export.argos_experiment(make_arena(circles=[(0.0, 0.0, 0.1)]), trials=2, ticks=10, pose=(0.5, 0.5, 0.0),
+                                reach=-1.0)
+
+
 def test_experiment_errors():
     good = paper_arena()
     lo, hi = np.asarray(good.box_lo).copy(), np.asarray(good.box_hi).copy()

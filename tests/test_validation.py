@@ -106,6 +106,57 @@ def test_a_pose_beside_a_cylinder_beyond_the_boxes_is_in_the_arena():
         robot.rollout(p, robot.init_state(jax.random.key(1), 40, (1.4, 0.6, 0.0)), 3)
 
 
+def test_a_primed_state_may_lie_outside_the_obstacles_bounding_box(tmp_path):
+    """In an arena without walls a robot drives out of its obstacles' bounding box; a replay
+    of a later trial starts there (primed) and is allowed, while a placed (unprimed) pose
+    there is refused. A run on such an arena whose best trial starts outside the box is
+    reported (bnjax report refused it: found by the config fuzzer, seed 17)."""
+    import dataclasses
+
+    from bnjax import config as cfg
+    from bnjax import report, rundir
+    from bnjax.arena import make_arena
+    from bnjax.runner import Run
+
+    arena = make_arena(circles=[(0.0, 0.0, 0.1)])
+    p = robot.make_params(NET, arena, jnp.arange(24, dtype=jnp.int32))
+    st = robot.init_state(jax.random.key(1), 40, (0.5, 0.5, 0.0))
+    with pytest.raises(ValueError, match=r"pose \(0.5000, 0.5000\) lies outside the arena"):
+        robot.rollout(p, st, 3)
+    robot.rollout(p, dataclasses.replace(st, primed=jnp.asarray(True)), 3)
+    exp = cfg.from_dict({"experiment": {"name": "open", "preset": "paper", "seed": 1, "replicas": 4},
+                         "network": {"n": 30, "bias": 0.5},
+                         "arena": {"layout": "none", "cylinders": [[0.0, 0.0, 0.1], [-1.6, -0.4, 0.05]]},
+                         "protocol": {"trials": 4, "ticks": 300}})
+    run = Run.create(exp, tmp_path / "run")
+    try:
+        run.execute(progress=False)
+    finally:
+        run.close()
+    e, hist, _ = rundir.load(tmp_path / "run")
+    outside = []
+    for row in range(4):
+        _, start, _, _ = rundir.replay_start(tmp_path / "run", e, hist, row, "best")
+        x, y = np.asarray(start.pos, np.float64) + np.asarray(start.pos_lo, np.float64)
+        outside.append(not (-1.65 <= x <= 0.1 and -0.45 <= y <= 0.1))
+    assert any(outside)  # the case the fix is for
+    report.report(tmp_path / "run", tmp_path / "report", gif=False)
+    assert (tmp_path / "report" / "stats.md").exists()
+    # exported there, ARGoS gets an arena the robot cannot leave in 4 x 300 ticks at 5 cm/s
+    # (6 m each way; it stops with a fatal error when a robot leaves), and import-log's
+    # rollout starts there
+    import xml.etree.ElementTree as ET
+
+    from bnjax import export
+
+    row = outside.index(True)
+    (d,) = export.export_run(tmp_path / "run", [row], tmp_path / "ex", noise=0.0)
+    size = [float(v) for v in ET.parse(d / "experiment.argos").getroot().find("arena").get("size").split(",")]
+    assert size[0] >= 2 * (6.0 + 0.085) and size[1] >= 2 * (6.0 + 0.085)
+    rec, _ = export.comparison_rollout(d, 10)
+    assert np.asarray(rec.pos).shape == (10, 2)
+
+
 def test_init_state_and_save_network(tmp_path):
     with pytest.raises(ValueError, match=r"n = 0: the number of nodes must be an integer >= 1"):
         robot.init_state(jax.random.key(0), 0)
