@@ -93,6 +93,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bnjax.config import MAX_K  # the largest k (inputs per node) a network, and so a controller, has
 from bnjax.constants import CONTACT_SLACK, FOOTBOT, footbot_at
 
 #: File names inside an export directory.
@@ -452,7 +453,8 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
     """The Lua controller (ARGoS 3 `lua_controller`, Lua 5.1 to 5.4) of one robot.
 
     Args:
-      network: a single `BooleanNetwork` (k = 3; embedded with 1-based input indices).
+      network: a single `BooleanNetwork` (any k in 1..5; embedded with 1-based input
+        indices; k = 3 unrolls the table lookup).
       coupling: int[24] node fed by each sensor (0-based, as in bnjax).
       nodes0: uint8[n] initial node values (default all 0, a life's start).
       dual: dual encoding (bit = reading <= threshold; a wheel is ON where its node is 0).
@@ -484,13 +486,14 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
       ValueError naming the argument that cannot be exported.
     """
     inputs = np.asarray(network.inputs)
-    if inputs.ndim != 2 or inputs.shape[1] != 3:
-        raise ValueError(f"network.inputs must be [n, 3] (one unbatched network), got {inputs.shape}")
-    n = inputs.shape[0]
+    if inputs.ndim != 2 or not 1 <= inputs.shape[1] <= MAX_K:
+        raise ValueError(f"network.inputs must be [n, k] with k in 1..{MAX_K} (one unbatched network), got "
+                         f"{inputs.shape}")
+    n, k = inputs.shape
     tables = network.truth_tables().astype(np.int64)
     outputs = np.asarray(network.outputs).astype(np.int64)
-    if tables.shape != (n, 8) or outputs.shape != (2,):
-        raise ValueError(f"network tables {tables.shape} / outputs {outputs.shape}: expected ({n}, 8) / (2,)")
+    if tables.shape != (n, 2**k) or outputs.shape != (2,):
+        raise ValueError(f"network tables {tables.shape} / outputs {outputs.shape}: expected ({n}, {2**k}) / (2,)")
     coupling = _node_indices("coupling", coupling, n)
     best_coupling = coupling if best_coupling is None else _node_indices("best_coupling", best_coupling, n)
     nodes0 = np.zeros(n, np.int64) if nodes0 is None else np.asarray(nodes0)
@@ -516,7 +519,7 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
     if math.isnan(float(best_fitness)):
         raise ValueError("best_fitness = nan: must be a number (-inf allowed)")
     fields = {
-        "n": str(n), "k": "3", "mode": _lua_str(mode), "dual": "true" if dual else "false",
+        "n": str(n), "k": str(k), "mode": _lua_str(mode), "dual": "true" if dual else "false",
         "threshold": _lua_num(threshold), "saturation": _lua_num(saturation), "speed": _lua_num(wheel_speed * 100.0),
         "trial_ticks": str(int(ticks)), "check_angles": "true" if check_angles else "false",
         "log_path": "nil" if log_path is None else _lua_str(str(log_path)),
@@ -533,9 +536,44 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
     lines.append(f"  best_coupling = {_lua_list(best_coupling + 1)},")
     lines.append(f"  nodes0 = {_lua_list(nodes0)},")
     lines.append(f"  inputs = {_lua_rows(inputs.astype(np.int64) + 1)},  -- 1-based input nodes of node i")
-    lines.append(f"  tables = {_lua_rows(tables)},  -- entry 1 + x1 + 2 x2 + 4 x3")
+    entry = "1 + x1 + 2 x2 + 4 x3" if k == 3 else "1 + " + " + ".join(
+        f"{2**j} x{j + 1}" if j else "x1" for j in range(k))
+    lines.append(f"  tables = {_lua_rows(tables)},  -- entry {entry}")
     lines.append("}")
-    return _LUA_TEMPLATE.replace("--@DATA@--", "\n".join(lines))
+    return _lua_template(k).replace("--@DATA@--", "\n".join(lines))
+
+
+#: The k = 3 template's lines that `_lua_template` rewrites for another k (every exported
+#: k = 3 controller stays as it was): the three inputs unrolled, tables of 8 entries.
+_K3_LINES = {
+    "local I1, I2, I3, TB, TT, OUT_L, OUT_R": "local IN, TB, TT, OUT_L, OUT_R",
+    'if B.k ~= 3 then fail("k = " .. tostring(B.k) .. ": only k = 3 inputs per node are supported") end':
+        'if B.k ~= @K@ then fail("k = " .. tostring(B.k) .. ": this controller was written for k = @K@ inputs per '
+        'node") end',
+    'check_list("inputs[" .. i .. "]", B.inputs[i], 3, 1, N)': 'check_list("inputs[" .. i .. "]", B.inputs[i], @K@, 1, N)',
+    'check_list("tables[" .. i .. "]", B.tables[i], 8, 0, 1)': 'check_list("tables[" .. i .. "]", B.tables[i], @W@, 0, 1)',
+    "  I1, I2, I3, TB, TT = {}, {}, {}, {}, {}": "  IN, TB, TT = {}, {}, {}",
+    "    I1[i], I2[i], I3[i] = inp[1], inp[2], inp[3]\n    TB[i] = (i - 1) * 8 + 1\n"
+    "    for j = 1, 8 do TT[(i - 1) * 8 + j] = tab[j] end":
+        "    IN[i] = {}\n    for j = 1, @K@ do IN[i][j] = inp[j] end\n    TB[i] = (i - 1) * @W@ + 1\n"
+        "    for j = 1, @W@ do TT[(i - 1) * @W@ + j] = tab[j] end",
+    "  for i = 1, N do y[i] = TT[TB[i] + x[I1[i]] + 2 * x[I2[i]] + 4 * x[I3[i]]] end":
+        "  for i = 1, N do\n    local inp, e = IN[i], 0\n    for j = @K@, 1, -1 do e = 2 * e + x[inp[j]] end"
+        "  -- entry x1 + 2 x2 + ...\n    y[i] = TT[TB[i] + e]\n  end",
+}
+
+
+def _lua_template(k: int) -> str:
+    """The controller template for k inputs per node: the k = 3 one itself, or with the
+    `_K3_LINES` rewritten (each must be found, so a template edit cannot skip one)."""
+    if k == 3:
+        return _LUA_TEMPLATE
+    t = _LUA_TEMPLATE
+    for old, new in _K3_LINES.items():
+        if t.count(old) != 1:
+            raise AssertionError(f"the Lua template no longer holds {old!r} once")
+        t = t.replace(old, new.replace("@K@", str(k)).replace("@W@", str(2**k)))
+    return t
 
 
 _LUA_TEMPLATE = r"""-- bnjax Boolean-network foot-bot controller for ARGoS 3 (generated by bnjax.export.lua_controller).

@@ -752,3 +752,23 @@ def test_pick_rows_takes_rows_ranges_and_cells():
                           ("cell:100,0.6,direct", r"no such cell in the run")]:
         with pytest.raises(ValueError, match=message):
             export.pick_rows(hist, spec)
+
+
+@pytest.mark.parametrize("k", [1, 2, 5])
+def test_fixed_mode_matches_bnjax_for_any_k(k, tmp_path):
+    """A network of k = 1, 2 or 5 inputs per node (the lookup written as a loop; k = 3
+    keeps its unrolled one): the controller's commands, node values and log equal
+    bnjax's rollout, tick for tick, as for k = 3."""
+    net = bn.random_network(jax.random.key(60 + k), 60, 0.5, k=k)
+    case = (net, np.random.default_rng(k).choice(58, 24, replace=False), k == 2, 0.9)
+    rec, nodes = _batch([case], TICKS, seed=13)
+    rec1 = jax.tree.map(lambda x: x[0], rec)
+    assert len(np.unique(rec1.wheels, axis=0)) > 1  # the robot moves in more than one way
+    src = export.lua_controller(net, case[1], dual=case[2], saturation=case[3])
+    assert f"k = {k}," in src and ("I1[i]" not in src)
+    _check_fixed(case, rec1, nodes[0], tmp_path, "quaternion")
+
+
+def test_the_k3_controller_keeps_its_unrolled_lookup():
+    src = export.lua_controller(bn.random_network(jax.random.key(0), 30, 0.5), np.arange(24))
+    assert "y[i] = TT[TB[i] + x[I1[i]] + 2 * x[I2[i]] + 4 * x[I3[i]]]" in src and "IN[i]" not in src
