@@ -1338,6 +1338,11 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     from bnjax.analyse import arena_of_row
 
     cells = exp.cells()
+    for row in rows:  # a config value the controller cannot drive: named by its field, before any work
+        cell = cells[int(hist["cell"][row])]
+        if not cell["robot.wheel_speed"] > 0:
+            raise ValueError(f"row {row}: robot.wheel_speed = {cell['robot.wheel_speed']}: a robot whose wheels do "
+                             "not turn cannot be exported (the controller drives an ON wheel at a positive speed)")
     planned = []  # every row's files are made (and checked) before any is written
     arenas = set()
     for row in rows:
