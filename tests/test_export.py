@@ -461,8 +461,10 @@ def test_python_side_validation():
         export.lua_controller(net, np.arange(24), ticks=0)
     with pytest.raises(ValueError, match="mode = 'evolve'"):
         export.lua_controller(net, np.arange(24), mode="evolve")
-    with pytest.raises(ValueError, match=r"network.inputs must be \[n, 3\] \(one unbatched network\), got \(30, 2\)"):
-        export.lua_controller(bn.random_network(jax.random.key(1), 30, 0.5, k=2), np.arange(24))
+    two = jax.tree.map(lambda *x: jnp.stack(x), *[bn.random_network(jax.random.key(i), 30, 0.5) for i in (1, 2)])
+    with pytest.raises(ValueError, match=r"network.inputs must be \[n, k\] with k in 1..5 \(one unbatched network\), "
+                                         r"got \(2, 30, 3\)"):
+        export.lua_controller(two, np.arange(24))
 
 
 @pytest.mark.parametrize("kw,message", [
