@@ -404,12 +404,13 @@ def test_export_writes_the_whole_arena_and_import_log_compares_every_robot(swarm
     row[cols.index("wl")] = str(1 - int(row[cols.index("wl")]))
     lines[head + 31] = ",".join(row)
     path.write_text("\n".join(lines) + "\n")
-    r = bnjax("import-log", str(d), "--log", str(logs))
-    got = r.stdout.splitlines()
-    assert r.returncode == 1 and "divergence" not in got[0] + got[2] and "ARGoS step 31" in got[1], r.stdout
+    cmp = export.import_log(d, logs)  # in-process from here (the command line's exit codes are shown above)
+    got = cmp.summary().splitlines()
+    assert not cmp.ok and [c.ok for c in cmp.robots] == [True, False, True]
+    assert got[1].startswith("robot 1: ") and "ARGoS step 31" in got[1], got
     # no logs yet: named, every robot's
-    r = bnjax("import-log", str(d))
-    assert r.returncode == 2 and "no bn_log_0.csv, bn_log_1.csv, bn_log_2.csv" in r.stderr, r.stderr
+    with pytest.raises(ValueError, match=r"no bn_log_0.csv, bn_log_1.csv, bn_log_2.csv: run the export in ARGoS"):
+        export.import_log(d)
     # scripts/check_export.py does the stand-in's round trip for any export, arenas too
     import importlib.util
     from pathlib import Path
@@ -422,12 +423,15 @@ def test_export_writes_the_whole_arena_and_import_log_compares_every_robot(swarm
 
 
 def test_an_arena_export_is_never_overwritten_by_another(swarm_run, tmp_path):
+    from bnjax import export
+    from bnjax.rundir import RunDirError
+
     tmp, _ = swarm_run
     x = tmp_path / "x"
-    assert bnjax("export", str(tmp / "full"), "--replica", "5", "--out", str(x)).returncode == 0
-    assert bnjax("export", str(tmp / "full"), "--replica", "7", "--out", str(x)).returncode == 0  # the same arena
-    r = bnjax("export", str(tmp / "full"), "--replica", "6", "--trial", "last", "--out", str(x))
-    assert r.returncode == 2 and "arena5-7 holds another export (trial = 'best' there, 'last' now)" in r.stderr
+    assert export.export_run(tmp / "full", [5], x) == [x / "arena5-7"]
+    assert export.export_run(tmp / "full", [7], x) == [x / "arena5-7"]  # the same arena again: allowed
+    with pytest.raises(RunDirError, match=r"arena5-7 holds another export \(trial = 'best' there, 'last' now\)"):
+        export.export_run(tmp / "full", [6], x, trial="last")
 
 
 def test_robots_of_an_arena_export_may_touch_but_not_overlap():
