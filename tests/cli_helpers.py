@@ -49,3 +49,17 @@ def kill_during(config: Path, run: Path, min_step: int, timeout_s: float = 240) 
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     return steps
+
+
+def finished_run(config: dict, out: Path) -> Path:
+    """A run of the config dict (`bnjax.config.from_dict`) into `out`, in this process,
+    finished: the run directory the commands read."""
+    from bnjax import config as cfg
+    from bnjax.runner import Run
+
+    run = Run.create(cfg.from_dict(config), out)
+    try:
+        run.execute(progress=False)
+    finally:
+        run.close()
+    return out

@@ -246,18 +246,12 @@ def test_import_log_names_a_missing_export_or_log(run, tmp_path):
 
 
 def test_a_robot_that_cannot_move_is_refused_naming_the_field(tmp_path):
-    from bnjax import config as cfg
     from bnjax import export
-    from bnjax.runner import Run
 
-    exp = cfg.from_dict({"experiment": {"name": "still", "preset": "paper", "replicas": 1},
-                         "robot": {"wheel_speed": 0.0}, "network": {"n": 30, "bias": 0.5},
-                         "protocol": {"trials": 1, "ticks": 5}})
-    run = Run.create(exp, tmp_path / "run")
-    try:
-        run.execute(progress=False)
-    finally:
-        run.close()
+    from cli_helpers import finished_run
+
+    finished_run({"experiment": {"name": "still", "preset": "paper", "replicas": 1}, "robot": {"wheel_speed": 0.0},
+                  "network": {"n": 30, "bias": 0.5}, "protocol": {"trials": 1, "ticks": 5}}, tmp_path / "run")
     with pytest.raises(ValueError, match=r"^row 0: robot.wheel_speed = 0.0: a robot whose wheels do not turn cannot "
                                          r"be exported"):
         export.export_run(tmp_path / "run", [0], tmp_path / "x")

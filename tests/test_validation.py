@@ -113,10 +113,10 @@ def test_a_primed_state_may_lie_outside_the_obstacles_bounding_box(tmp_path):
     reported (bnjax report refused it: found by the config fuzzer, seed 17)."""
     import dataclasses
 
-    from bnjax import config as cfg
     from bnjax import report, rundir
     from bnjax.arena import make_arena
-    from bnjax.runner import Run
+
+    from cli_helpers import finished_run
 
     arena = make_arena(circles=[(0.0, 0.0, 0.1)])
     p = robot.make_params(NET, arena, jnp.arange(24, dtype=jnp.int32))
@@ -124,15 +124,10 @@ def test_a_primed_state_may_lie_outside_the_obstacles_bounding_box(tmp_path):
     with pytest.raises(ValueError, match=r"pose \(0.5000, 0.5000\) lies outside the arena"):
         robot.rollout(p, st, 3)
     robot.rollout(p, dataclasses.replace(st, primed=jnp.asarray(True)), 3)
-    exp = cfg.from_dict({"experiment": {"name": "open", "preset": "paper", "seed": 1, "replicas": 4},
-                         "network": {"n": 30, "bias": 0.5},
-                         "arena": {"layout": "none", "cylinders": [[0.0, 0.0, 0.1], [-1.6, -0.4, 0.05]]},
-                         "protocol": {"trials": 4, "ticks": 300}})
-    run = Run.create(exp, tmp_path / "run")
-    try:
-        run.execute(progress=False)
-    finally:
-        run.close()
+    finished_run({"experiment": {"name": "open", "preset": "paper", "seed": 1, "replicas": 4},
+                  "network": {"n": 30, "bias": 0.5},
+                  "arena": {"layout": "none", "cylinders": [[0.0, 0.0, 0.1], [-1.6, -0.4, 0.05]]},
+                  "protocol": {"trials": 4, "ticks": 300}}, tmp_path / "run")
     e, hist, _ = rundir.load(tmp_path / "run")
     outside = []
     for row in range(4):
