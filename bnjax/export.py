@@ -101,16 +101,15 @@ EXPERIMENT_FILE = "experiment.argos"
 CONTROLLER_FILE = "bn_controller.lua"
 LOG_FILE = "bn_log.csv"
 README_FILE = "README.md"
-#: An arena of several robots (`robot.count` > 1) holds one controller, log and robot
-#: file per robot: `robot_file(name, j)` (bn_controller_0.lua, bn_log_0.csv, robot_0.npz, ...).
 #: The exported robot in bnjax's own terms (network, arena, coupling, sensing fields), so
 #: that `import-log` needs the export directory only, not the run it came from.
 ROBOT_FILE = "robot.npz"
 
 
-
 def robot_file(name: str, j: int) -> str:
-    """Robot j's file of an arena export: `name` with `_<j>` before its suffix."""
+    """Robot j's file of an arena export: `name` with `_<j>` before its suffix. An arena
+    of several robots (`robot.count` > 1) holds one controller, log and robot file per
+    robot (bn_controller_0.lua, bn_log_0.csv, robot_0.npz, ...)."""
     stem, dot, ext = name.rpartition(".")
     return f"{stem}_{j}.{ext}" if dot else f"{name}_{j}"
 
