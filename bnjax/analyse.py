@@ -432,16 +432,6 @@ def measure_batch(params, state, ticks: int, rows, opts: dict, timings: dict | N
     return cols, fitness, rec, rep
 
 
-def arena_of_row(cells: list, hist: dict, row: int) -> tuple[int, int, int, int]:
-    """(program, arena index within the program, robot index within the arena, robots
-    per arena) of a history row (cells: `Experiment.cells()`); one robot per arena:
-    (program, the row's index within the program, 0, 1)."""
-    p = int(hist["program"][row])
-    m = int(cells[int(hist["cell"][row])]["robot.count"])
-    k = int(row - np.flatnonzero(hist["program"] == p)[0])
-    return p, k // m, k % m, m
-
-
 def arena_streams(run_dir, exp, hist: dict, rows, trials: int, bot: FootBot = FOOTBOT,
                   timings: dict | None = None):
     """The replays of history rows whose robots share an arena (`robot.count` > 1).
@@ -465,7 +455,7 @@ def arena_streams(run_dir, exp, hist: dict, rows, trials: int, bot: FootBot = FO
     cells = exp.cells()
     arenas: dict = {}
     for r in rows:
-        p, i, _, m = arena_of_row(cells, hist, r)
+        p, i, _, m = rundir.arena_of_row(cells, hist, r)
         if (p, i) in arenas:
             continue
         t0 = time.perf_counter()
@@ -480,7 +470,7 @@ def arena_streams(run_dir, exp, hist: dict, rows, trials: int, bot: FootBot = FO
         arenas[p, i] = (params, start, ticks, epoch, np.stack(fits, axis=1), rec, np.asarray(st.robots.nodes))
     out = []
     for r in rows:
-        p, i, j, _ = arena_of_row(cells, hist, r)
+        p, i, j, _ = rundir.arena_of_row(cells, hist, r)
         params, start, ticks, epoch, fit, rec, final = arenas[p, i]
         one = robot.Tick(rec.pos[:, j], rec.heading[:, j], rec.readings[:, j], rec.bits[:, j], rec.wheels[:, j],
                          rec.fitness[:, j])
@@ -491,19 +481,19 @@ def arena_streams(run_dir, exp, hist: dict, rows, trials: int, bot: FootBot = FO
     start = stack(*[o[1] for o in out])
     recorded = (np.stack([o[4][0] for o in out]), stack(*[o[4][1] for o in out]),
                 np.stack([o[4][2] for o in out]))
-    ticks = arenas[arena_of_row(cells, hist, rows[0])[:2]][2]
+    ticks = arenas[rundir.arena_of_row(cells, hist, rows[0])[:2]][2]
     return (params, start, ticks, np.asarray([o[2] for o in out]), np.stack([o[3] for o in out]), recorded)
 
 
-def _arena_top(exp, hist, row) -> tuple[float, bool]:
+def _arena_top(cells, hist, row) -> tuple[float, bool]:
     """(the highest mean fitness of the row's arena's robots over its trials, from the
     history; whether it beat the cell's initial best: if not, the arena's best trial is
-    the life's first, which may score less)."""
-    _, _, j, m = arena_of_row(exp.cells(), hist, row)
+    the life's first, which may score less). cells: `Experiment.cells()`."""
+    _, _, j, m = rundir.arena_of_row(cells, hist, row)
     first = int(row) - j
     d = int(hist["epochs_done"])
     top = float(hist["fitness"][first:first + m, :d].astype(np.float64).mean(axis=0).max())
-    initial = float(np.float32(exp.cells()[int(hist["cell"][row])]["protocol.initial_best"]))
+    initial = float(np.float32(cells[int(hist["cell"][row])]["protocol.initial_best"]))
     return top, top > initial
 
 
@@ -873,7 +863,7 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                     stopped = True
                     break
                 bot = rundir.replay_bot(exp, hist, chunk[0])
-                shared = arena_of_row(cells, hist, chunk[0])[3] > 1
+                shared = rundir.arena_of_row(cells, hist, chunk[0])[3] > 1
                 if shared:  # robots that share an arena: the whole arena replayed, each row its robot's part
                     params, st0, ticks, epochs, arena_fit, recorded = arena_streams(run_dir, exp, hist, chunk,
                                                                                      trials, bot, timings)
@@ -897,7 +887,7 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
                             f"row {r}: the replayed best trial (trial {epoch + 1}) scored {float(got)!r}, but the "
                             f"run stored {float(stored)!r}; the replay is not exact, so no measure is written")
                     if shared:
-                        top, beaten = _arena_top(exp, hist, r)
+                        top, beaten = _arena_top(cells, hist, r)
                         mean = float(arena_fit[i, 0])
                         if (not np.isclose(mean, top, rtol=4 * np.finfo(np.float32).eps, atol=0) if beaten
                                 else epoch != 0):
@@ -1033,5 +1023,5 @@ def _jsonable(v):
     return str(v)
 
 
-__all__ = ["MEASURES", "ReplayMismatch", "analyse_run", "arena_of_row", "arena_streams", "check_history",
+__all__ = ["MEASURES", "ReplayMismatch", "analyse_run", "arena_streams", "check_history",
            "internal_nodes_of", "measure_batch", "resolve_internal_nodes", "row_keys", "select_rows", "sensor_count"]

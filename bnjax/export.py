@@ -1334,8 +1334,6 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     if meta.get("status") != "finished" or not (run_dir / "final.npz").exists():
         raise ValueError(f"{run_dir}: the run is not finished (status {meta.get('status')!r}); finish it with "
                          f"`bnjax resume {shlex.quote(str(run_dir))}` before exporting")
-    from bnjax.analyse import arena_of_row
-
     cells = exp.cells()
     for row in rows:  # a config value the controller cannot drive: named by its field, before any work
         cell = cells[int(hist["cell"][row])]
@@ -1345,7 +1343,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     planned = []  # every row's files are made (and checked) before any is written
     arenas = set()
     for row in rows:
-        _, _, j, m = arena_of_row(cells, hist, row)
+        _, _, j, m = rundir.arena_of_row(cells, hist, row)
         if m > 1:  # a robot that shares its arena: the whole arena, once
             first = int(row) - j
             if first not in arenas:
@@ -1435,9 +1433,8 @@ def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: 
             log_path=robot_file(LOG_FILE, j) if log else None, log_poses=log, saturation=float(p.saturation),
             threshold=float(p.threshold), wheel_speed=float(p.wheel_speed),
             best_fitness=float(hist["best_fitness"][r, e_last]), **adapt)
-    arena = jax.tree.map(np.asarray, one[0].arena)
     speed = max(float(p.wheel_speed) for p in one)
-    texts[EXPERIMENT_FILE] = argos_experiment(arena, trials=int(cell["protocol.trials"]), ticks=ticks, poses=poses,
+    texts[EXPERIMENT_FILE] = argos_experiment(one[0].arena, trials=int(cell["protocol.trials"]), ticks=ticks, poses=poses,
                                               noise=level, positioning=log, reach=open_reach(cell, speed))
     texts[README_FILE] = readme_text(n=int(hist["n"][first]), dual=bool(one[0].dual), mode=mode,
                                      trials=int(cell["protocol.trials"]), ticks=ticks, noise=level,

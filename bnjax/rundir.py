@@ -512,6 +512,16 @@ def cell_mask(hist: dict, n, encoding, bias, extra: dict | None = None) -> np.nd
     return m
 
 
+def arena_of_row(cells: list, hist: dict, row: int) -> tuple[int, int, int, int]:
+    """(program, arena index within the program, robot index within the arena, robots
+    per arena) of a history row (cells: `Experiment.cells()`); one robot per arena:
+    (program, the row's index within the program, 0, 1)."""
+    p = int(hist["program"][row])
+    m = int(cells[int(hist["cell"][row])]["robot.count"])
+    k = int(row - np.flatnonzero(hist["program"] == p)[0])
+    return p, k // m, k % m, m
+
+
 def replay_bot(exp: cfg.Experiment, hist: dict, row: int):
     """The `FootBot` a history row's program ran with (`grid.Program.bot`: its wheel
     speed is the program's largest, and under physics "dynamics2d" the solver's drive):
@@ -546,7 +556,7 @@ def replay_start(out: str | Path, exp: cfg.Experiment, hist: dict, row: int, whi
     _, params, life = grid.make_batch(sub, [cell], [cell_id], program, arena)
     params = jax.tree.map(lambda x: x[0], params)
     life = jax.tree.map(lambda x: x[0], life)
-    i = int(row - np.flatnonzero(hist["program"] == p)[0]) // program.robots  # the row's arena
+    _, i, _, _ = arena_of_row(cells, hist, row)  # the row's arena within its program
     if program.robots > 1:
         from bnjax import swarm
 
