@@ -26,7 +26,9 @@ commands:
                          (several robots per arena: the row's whole arena, one controller per robot)
   import-log EXPORT [--log F]
                          compare the log the exported controller wrote in ARGoS with bnjax's rollout
-                         from the same start, tick by tick (first divergent tick, bits, fitness, pose)
+                         from the same start, tick by tick (first divergent tick, bits, fitness, pose);
+                         a --mode adapt log is replayed with the couplings it chose, trial by trial,
+                         and its accept/reject decisions are checked against its protocol
   analyse DIR [--out D]  replay the best coupling of every replica of a finished run and measure it
                          (sensitivity, Derrida slopes, attractors, closed-loop sensitivity, overwrites,
                          information of the wheel, state and sensor streams, integrated information):
@@ -35,9 +37,9 @@ commands:
                          trajectories in the run's own arena, a GIF) and statistics (medians, quartiles,
                          fraction > 0.7, pairwise rank-sum tests) of a finished or partial run
 
-exit codes: 0 done, 1 a difference found (import-log: the logs diverge; analyse: a replay misses its stored
-fitness) or an unexpected error (with Python's traceback), 2 bad input (the message names it),
-130 interrupted (Ctrl-C), 143 terminated (SIGTERM)
+exit codes: 0 done, 1 a difference found (import-log: the logs diverge, or a trial end breaks the protocol;
+analyse: a replay misses its stored fitness) or an unexpected error (with Python's traceback), 2 bad input
+(the message names it), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM)
 """
 
 
@@ -136,6 +138,13 @@ def main(argv=None) -> int:
                        help="run the fixed coupling, or go on adapting with the run's protocol")
     p_exp.add_argument("--noise", type=float, default=None,
                        help="reading noise for ARGoS (default: the run's; 0 gives exact import-log comparisons)")
+    p_exp.add_argument("--random", choices=["math", "argos"], default="math",
+                       help="--mode adapt's random draws: Lua's math.random, as the authors' controller (under "
+                            "ARGoS's Lua 5.3 one generator for the process that every run starts alike), or "
+                            "argos: each robot's own robot.random, seeded from the experiment's random_seed")
+    p_exp.add_argument("--argos-seed", type=int, default=None,
+                       help="ARGoS's random_seed in experiment.argos (its reading noise; --random argos's draws); "
+                            "default: none, ARGoS seeds from the clock")
     p_imp = sub.add_parser("import-log", help="compare an ARGoS log of an exported robot with bnjax")
     p_imp.add_argument("export_dir", help="one replica's (or one arena's) export directory (holding export.json)")
     p_imp.add_argument("--log", default=None, help="the log file (default: EXPORT_DIR/bn_log.csv); for an arena "
@@ -218,7 +227,8 @@ def main(argv=None) -> int:
 
             _, hist, _ = rundir.load(args.dir)
             rows = export.pick_rows(hist, args.replica)
-            for d in export.export_run(args.dir, rows, args.out, trial=args.trial, mode=args.mode, noise=args.noise):
+            for d in export.export_run(args.dir, rows, args.out, trial=args.trial, mode=args.mode, noise=args.noise,
+                                       random=args.random, argos_seed=args.argos_seed):
                 m = json.loads((d / export.EXPORT_INFO).read_text()).get("robots", 1)
                 lua = (export.CONTROLLER_FILE if m == 1 else
                        f"{export.robot_file(export.CONTROLLER_FILE, 0)} .. {export.robot_file(export.CONTROLLER_FILE, m - 1)}"

@@ -11,12 +11,17 @@ What is written:
   embeds the network, the coupling and the initial node values, validates them in
   `init()`, and in `step()` does MODEL.md's control step with ARGoS's Lua API. In mode
   "adapt" it goes on adapting the coupling with the run's protocol, its random draws
-  from `math.random` or from a global function `bnjax_random(lo, hi)` if one is set;
-  `adapt_settings(protocol)` reads its settings from a protocol object.
+  from `math.random` (or, `random="argos"`, ARGoS's per-robot `robot.random`) or from a
+  global function `bnjax_random(lo, hi)` if one is set; `adapt_settings(protocol)` reads
+  its settings from a protocol object, `controller_settings(text)` reads them back from a
+  written controller.
 - `readme_text(...)` and `write_export(...)`: the export directory's README, and all
   three files written at once.
 - `read_log(path)` and `compare(log, record)`: the controller's optional per-step log
-  read back, and compared with a bnjax `robot.Tick` record.
+  read back, and compared with a bnjax `robot.Tick` record. `ExportReplay` is bnjax's
+  side of an export, a stretch of ticks at a time; `import_log` replays a mode adapt log
+  with the couplings it names (`log_couplings`) and checks its trial ends against the
+  controller's protocol (`check_decisions`).
 - Several robots per arena (`export_run` on a robot that shares its arena): the whole
   arena, `argos_experiment(..., poses=[...])` with foot-bots fb0.. in bnjax's robot order,
   each with its own controller, log and robot.npz (`robot_file`); `import_log` compares
@@ -125,6 +130,8 @@ NUM_SENSORS = FOOTBOT.num_sensors
 _MODES = ("fixed", "adapt")
 _PERTURBATIONS = ("distinct_uncoupled", "with_replacement")
 _ACCEPTANCES = ("greater", "greater_equal")
+#: Where a mode adapt controller draws from (`lua_controller(random=)`).
+RANDOM_SOURCES = ("math", "argos")
 _START_POSE = (-1.25, 0.0, -math.pi / 2)  # robot.START_POSE (not imported: keeps this module off the JAX stack)
 
 
@@ -448,6 +455,7 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
                    best_fitness: float = -math.inf, best_coupling=None, saturation: float = 1.0,
                    threshold: float = FOOTBOT.threshold, wheel_speed: float = FOOTBOT.wheel_speed,
                    log_path: str | None = None, log_poses: bool = False, seed: int | None = None,
+                   random: str = "math",
                    check_angles: bool = True) -> str:
     """The Lua controller (ARGoS 3 `lua_controller`, Lua 5.1 to 5.4) of one robot.
 
@@ -476,6 +484,17 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
       log_poses: log x, y, heading from `robot.positioning` (needs the positioning sensor:
         `argos_experiment(..., positioning=True)`).
       seed: call `math.randomseed(seed)` in init() and reset() (mode adapt's draws).
+      random: where mode adapt's draws come from (`RANDOM_SOURCES`): "math", Lua's
+        `math.random`, as the authors' released controller draws. Under Lua 5.3, the
+        version ARGoS 3 is built with, that is the C library's `random()`, one generator
+        for the whole process that nothing reseeds: every ARGoS run draws the same
+        perturbations whatever its `random_seed`, and the robots of a shared arena take
+        turns on it (under Lua 5.4 each Lua state seeds its own from the clock, so runs
+        differ and cannot be repeated). "argos": ARGoS's `robot.random.uniform_int`, each
+        robot's own generator, which ARGoS seeds from the experiment's `random_seed`
+        (`argos_experiment(random_seed=)`), so runs differ by their seed and repeat with
+        it. A "math" controller's text is as it was before the option; "argos" adds
+        `random = "argos"` to the data block and the draw and its check to the script.
       check_angles: init() checks that `robot.proximity[i].angle` is pi/24 + (i-1) pi/12
         (mod 2 pi), i.e. that ARGoS's sensor order is bnjax's.
     Returns:
@@ -517,6 +536,11 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         raise ValueError(f"q_max = {q_max}: distinct_uncoupled moves at most {NUM_SENSORS} sensors")
     if math.isnan(float(best_fitness)):
         raise ValueError("best_fitness = nan: must be a number (-inf allowed)")
+    if random not in RANDOM_SOURCES:
+        raise ValueError(f"random = {random!r}; allowed: {list(RANDOM_SOURCES)}")
+    if random == "argos" and seed is not None:
+        raise ValueError(f"seed = {seed!r} seeds math.random; with random = 'argos' the draws come from "
+                         "robot.random, which ARGoS seeds from the experiment's random_seed: give seed = None")
     fields = {
         "n": str(n), "k": str(k), "mode": _lua_str(mode), "dual": "true" if dual else "false",
         "threshold": _lua_num(threshold), "saturation": _lua_num(saturation), "speed": _lua_num(wheel_speed * 100.0),
@@ -528,6 +552,8 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         "exclude_outputs": "true" if exclude_outputs else "false", "acceptance": _lua_str(acceptance),
         "retest": "true" if retest else "false", "best_fitness": _lua_num(best_fitness),
     }
+    if random != "math":  # a math.random controller keeps the text it had before the option
+        fields["random"] = _lua_str(random)
     lines = ["BNJAX = {"]
     lines += [f"  {k} = {v}," for k, v in fields.items()]
     lines.append(f"  outputs = {_lua_list(outputs + 1)},  -- left, right wheel (1-based)")
@@ -539,7 +565,7 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         f"{2**j} x{j + 1}" if j else "x1" for j in range(k))
     lines.append(f"  tables = {_lua_rows(tables)},  -- entry {entry}")
     lines.append("}")
-    return _lua_template(k).replace("--@DATA@--", "\n".join(lines))
+    return _lua_template(k, random).replace("--@DATA@--", "\n".join(lines))
 
 
 #: The k = 3 template's lines that `_lua_template` rewrites for another k (every exported
@@ -562,16 +588,47 @@ _K3_LINES = {
 }
 
 
-def _lua_template(k: int) -> str:
-    """The controller template for k inputs per node: the k = 3 one itself, or with the
-    `_K3_LINES` rewritten (each must be found, so a template edit cannot skip one)."""
-    if k == 3:
-        return _LUA_TEMPLATE
-    t = _LUA_TEMPLATE
-    for old, new in _K3_LINES.items():
+#: The template's lines that `_lua_template` rewrites for random = "argos" (a "math"
+#: controller stays as it was): the draws from ARGoS's robot.random, checked in init().
+_ARGOS_RANDOM_LINES = {
+    "-- The random draws of mode adapt come from math.random, or from a global function":
+        "-- The random draws of mode adapt come from ARGoS's robot.random (this robot's own generator,\n"
+        "-- seeded from the experiment's random_seed), or from a global function",
+    "local function rand_int(lo, hi)\n  local g = bnjax_random or math.random":
+        "-- robot.random.uniform_int(lo, hi + 1) maps a 32-bit draw onto lo .. hi + 1, and gives hi + 1 only for\n"
+        "-- the largest draw (probability 2^-32): that one is drawn again.\n"
+        "local function argos_random(lo, hi)\n  local v\n"
+        "  repeat v = floor(robot.random.uniform_int(lo, hi + 1)) until v <= hi\n  return v\nend\n\n"
+        "local function rand_int(lo, hi)\n  local g = bnjax_random or argos_random",
+    '  if B.seed ~= nil and not is_int(B.seed) then fail("seed = " .. tostring(B.seed) .. ": must be an integer or nil") end':
+        '  if B.seed ~= nil and not is_int(B.seed) then fail("seed = " .. tostring(B.seed) .. ": must be an integer or nil") end\n'
+        '  check_choice("random", B.random, {"argos"})\n'
+        '  if B.mode == "adapt" and bnjax_random == nil and not (type(robot) == "table" and type(robot.random) == "table"\n'
+        '      and type(robot.random.uniform_int) == "function") then\n'
+        '    fail("random = argos: robot.random.uniform_int is missing (ARGoS 3 gives every Lua controller robot.random)")\n'
+        '  end',
+}
+
+
+def _rewrite(t: str, lines: dict, subs: dict) -> str:
+    for old, new in lines.items():
         if t.count(old) != 1:
             raise AssertionError(f"the Lua template no longer holds {old!r} once")
-        t = t.replace(old, new.replace("@K@", str(k)).replace("@W@", str(2**k)))
+        for a, b in subs.items():
+            new = new.replace(a, b)
+        t = t.replace(old, new)
+    return t
+
+
+def _lua_template(k: int, random: str = "math") -> str:
+    """The controller template for k inputs per node and the random source: the k = 3,
+    math.random one itself, or with `_K3_LINES` and `_ARGOS_RANDOM_LINES` rewritten (each
+    must be found, so a template edit cannot skip one)."""
+    t = _LUA_TEMPLATE
+    if k != 3:
+        t = _rewrite(t, _K3_LINES, {"@K@": str(k), "@W@": str(2**k)})
+    if random == "argos":
+        t = _rewrite(t, _ARGOS_RANDOM_LINES, {})
     return t
 
 
@@ -937,7 +994,8 @@ end
 def readme_text(*, n: int, dual: bool, mode: str, trials: int, ticks: int, noise: float,
                 log_path: str | None = LOG_FILE, log_poses: bool = False, source: str | None = None,
                 wheel_speed: float = FOOTBOT.wheel_speed, experiment: str = EXPERIMENT_FILE,
-                controller: str = CONTROLLER_FILE, robots: int = 1) -> str:
+                controller: str = CONTROLLER_FILE, robots: int = 1, random: str = "math",
+                random_seed: int | None = None) -> str:
     """The export directory's README (Markdown): what is there and the exact command.
     robots > 1: an arena export (`robot_file` names each robot's controller and log)."""
     length = experiment_length(trials, ticks)
@@ -996,6 +1054,21 @@ def readme_text(*, n: int, dual: bool, mode: str, trials: int, ticks: int, noise
         "ARGoS draws its own reading noise, so bits agree tick for tick only with noise off on both sides",
         "(`noise_level=\"0\"` and a bnjax rollout with noise 0); with noise, compare distributions.",
     ]
+    if mode == "adapt":
+        seed = (f"the experiment's `random_seed` is {random_seed}" if random_seed is not None else
+                "the experiment sets no `random_seed`, so ARGoS seeds from the clock")
+        lines += [
+            "The perturbations draw from ARGoS's `robot.random`, each robot's own generator, seeded from the",
+            f"experiment's `random_seed` ({seed}).",
+        ] if random == "argos" else [
+            "The perturbations draw from Lua's `math.random`, as the authors' controller does. Under Lua 5.3",
+            "(ARGoS 3's) that is the C library's `random()`, one generator for the whole process that nothing",
+            "reseeds, so every run draws the same perturbations whatever ARGoS's `random_seed`"
+            + (", and the robots of this arena take turns on it." if robots > 1 else "."),
+            "Export with `--random argos` for each robot's own generator, seeded from `random_seed`.",
+        ]
+    if random_seed is not None and mode != "adapt":
+        lines.append(f"The experiment's `random_seed` is {random_seed} (ARGoS's reading noise).")
     if log_path and not log_poses:
         lines.append("This export logs no poses (export with poses to compare trajectories).")
     return "\n".join(lines) + "\n"
@@ -1003,33 +1076,37 @@ def readme_text(*, n: int, dual: bool, mode: str, trials: int, ticks: int, noise
 
 def write_export(out_dir, *, network, arena, coupling, trials: int, ticks: int = 1200, nodes0=None,
                  pose=_START_POSE, dual: bool = False, noise: float = 0.01, mode: str = "fixed", log: bool = True,
-                 log_poses: bool = True, source: str | None = None, **controller_kw) -> dict:
+                 log_poses: bool = True, source: str | None = None, random_seed: int | None = None,
+                 **controller_kw) -> dict:
     """Write experiment.argos, bn_controller.lua and README.md into `out_dir`.
 
     `controller_kw` goes to `lua_controller` (the adapt settings, best_fitness, saturation,
     threshold, wheel_speed, seed, ...). The log, when on, is `bn_log.csv` in the directory
-    ARGoS runs in, with poses (and the positioning sensor) when `log_poses`.
+    ARGoS runs in, with poses (and the positioning sensor) when `log_poses`. `random_seed`:
+    ARGoS's (`argos_experiment`).
     Returns {"experiment": path, "controller": path, "readme": path, "log": path or None}.
     """
     out = Path(out_dir)
     texts = _export_texts(network=network, arena=arena, coupling=coupling, trials=trials, ticks=ticks,
                           nodes0=nodes0, pose=pose, dual=dual, noise=noise, mode=mode, log=log,
-                          log_poses=log_poses, source=source, **controller_kw)
+                          log_poses=log_poses, source=source, random_seed=random_seed, **controller_kw)
     return _write_texts(out, texts, log)
 
 
 def _export_texts(*, network, arena, coupling, trials, ticks, nodes0, pose, dual, noise, mode, log, log_poses,
-                  source, reach=0.0, **controller_kw) -> dict[str, str]:
+                  source, reach=0.0, random_seed=None, **controller_kw) -> dict[str, str]:
     """The three files of `write_export` as text, {file name: text}; every ValueError of
     a bad input is raised here, before anything is written."""
     n = int(np.asarray(network.inputs).shape[0])
     poses = log and log_poses
-    xml = argos_experiment(arena, trials=trials, ticks=ticks, pose=pose, noise=noise, positioning=poses, reach=reach)
+    xml = argos_experiment(arena, trials=trials, ticks=ticks, pose=pose, noise=noise, positioning=poses, reach=reach,
+                           random_seed=random_seed)
     lua = lua_controller(network, coupling, nodes0, dual=dual, mode=mode, ticks=ticks,
                          log_path=LOG_FILE if log else None, log_poses=poses, **controller_kw)
     text = readme_text(n=n, dual=dual, mode=mode, trials=trials, ticks=ticks, noise=noise,
                        log_path=LOG_FILE if log else None, log_poses=poses, source=source,
-                       wheel_speed=controller_kw.get("wheel_speed", FOOTBOT.wheel_speed))
+                       wheel_speed=controller_kw.get("wheel_speed", FOOTBOT.wheel_speed),
+                       random=controller_kw.get("random", "math"), random_seed=random_seed)
     return {EXPERIMENT_FILE: xml, CONTROLLER_FILE: lua, README_FILE: text}
 
 
@@ -1163,6 +1240,8 @@ class Comparison:
       max_fitness_diff, max_reading_diff, max_pose_diff: largest differences over the
         ticks before the first divergence (all ticks if none); max_pose_diff None without poses.
       bits_mismatch: bool[N, 24]; wheels_mismatch: bool[N, 2]; fitness_diffs: float64[N].
+      decisions: a mode adapt log's trial ends checked against its controller's protocol
+        (`check_decisions`; `import_log` sets it), or None; `ok` needs it to pass too.
     """
 
     ticks_compared: int
@@ -1179,14 +1258,15 @@ class Comparison:
     bits_mismatch: np.ndarray = dataclasses.field(repr=False)
     wheels_mismatch: np.ndarray = dataclasses.field(repr=False)
     fitness_diffs: np.ndarray = dataclasses.field(repr=False)
+    decisions: DecisionCheck | None = None
 
     @property
     def ok(self) -> bool:
-        return self.first_divergent_tick is None
+        return self.first_divergent_tick is None and (self.decisions is None or self.decisions.ok)
 
     def summary(self) -> str:
         head = (f"{self.ticks_compared} ticks compared (ARGoS step s = bnjax tick {self.first_tick} + s - 1)")
-        if self.ok:
+        if self.first_divergent_tick is None:
             s = f"{head}: identical sensor and wheel bits; fitness within {self.max_fitness_diff:.3g}"
         else:
             s = (f"{head}: first divergence at bnjax tick {self.first_divergent_tick} (ARGoS step "
@@ -1197,7 +1277,10 @@ class Comparison:
             s += f"; before it fitness within {self.max_fitness_diff:.3g}"
         if self.max_pose_diff is not None:
             s += f", pose within {self.max_pose_diff[0]:.3g} m / {self.max_pose_diff[1]:.3g} rad"
-        return s + "."
+        s += "."
+        if self.decisions is not None:
+            s += " " + self.decisions.summary()
+        return s
 
 
 def _record_arrays(record) -> dict[str, np.ndarray]:
@@ -1267,6 +1350,188 @@ def compare(log, record, *, first_tick: int = 0, fitness_tol: float = 1e-6) -> C
     )
 
 
+def controller_settings(source: str) -> dict:
+    """The settings an exported controller embeds (`lua_controller`'s data block, one
+    `key = value,` per line), read back from its Lua text: {"n", "k", "mode", "dual",
+    "threshold", "saturation", "speed" (cm/s), "trial_ticks", "seed", "perturbation",
+    "q_min", "q_max", "exclude_outputs", "acceptance", "retest", "best_fitness" (-inf
+    allowed), "random" ("math" when the block does not name it), ...: Python values;
+    "outputs", "coupling", "best_coupling": 0-based int64 arrays; "nodes0": int64[n]}.
+    The network's inputs and tables are not read.
+    Raises ValueError when the text holds no bnjax data block."""
+    lines = source.splitlines()
+    try:
+        start = lines.index("BNJAX = {")
+    except ValueError:
+        raise ValueError("not a bnjax controller (no 'BNJAX = {' data block)") from None
+    out: dict = {}
+    for line in lines[start + 1:]:
+        if line.startswith("  inputs = ") or line == "}":
+            break
+        key, sep, value = line.strip().partition(" = ")
+        if not sep:
+            raise ValueError(f"the controller's data block holds {line!r}, not 'key = value,'")
+        if value.startswith('"'):  # a string, as _lua_str writes it (\" \\ and \ddd escapes)
+            text, i = [], 1
+            while value[i] != '"':
+                if value[i] == "\\":
+                    nxt = value[i + 1]
+                    if nxt.isdigit():
+                        text.append(chr(int(value[i + 1:i + 4])))
+                        i += 4
+                        continue
+                    text.append(nxt)
+                    i += 2
+                    continue
+                text.append(value[i])
+                i += 1
+            out[key] = "".join(text)
+            continue
+        value = value.split("--")[0].strip().rstrip(",")
+        if value.startswith("{"):
+            a = np.array([int(v) for v in value.strip("{}").split(",") if v], np.int64)
+            out[key] = a if key == "nodes0" else a - 1  # node indices are 1-based in Lua
+        elif value in ("true", "false"):
+            out[key] = value == "true"
+        elif value == "nil":
+            out[key] = None
+        elif value in ("math.huge", "-math.huge"):
+            out[key] = -math.inf if value[0] == "-" else math.inf
+        else:
+            out[key] = int(value) if value.lstrip("-").isdigit() else float(value)
+    out.setdefault("random", "math")  # written only when it is not math.random
+    return out
+
+
+def log_couplings(log: dict, coupling0, steps: int, *, n: int, trial_ticks: int, where: str = "the log") -> np.ndarray:
+    """The coupling in force in each trial of a mode adapt log, for a replay of `steps`
+    ticks: trial 0 has the exported `coupling0`; trial j >= 1 the coupling the controller
+    logged at trial j-1's end (the `coupling` column: the candidate it goes on with).
+    Returns int64[ceil(steps / T), 24].
+    Raises ValueError (naming `where`) for a log of another trial length, trial ends not
+    at steps T, 2T, ..., too few of them for `steps`, or a node outside 0..n-1."""
+    T = int(trial_ticks)
+    if int(log["trial_ticks"]) != T:
+        raise ValueError(f"{where}: trials of {int(log['trial_ticks'])} steps; this export's are {T} "
+                         "(a log of another export?)")
+    ends, trial = np.asarray(log["event_step"]), np.asarray(log["trial"])
+    for j in range(len(ends)):
+        if ends[j] != (j + 1) * T or trial[j] != j:
+            raise ValueError(f"{where}: trial end {j} is logged as trial {trial[j]} at step {ends[j]}; a controller "
+                             f"of {T}-step trials ends trial {j} at step {(j + 1) * T}")
+    trials = -(-int(steps) // T)
+    if len(ends) < trials - 1:
+        raise ValueError(f"{where}: {len(ends)} trial ends, too few to replay {steps} ticks")
+    c = np.concatenate([np.asarray(coupling0, np.int64)[None], np.asarray(log["coupling"][:trials - 1], np.int64)])
+    bad = np.argwhere((c < 0) | (c >= n))
+    if bad.size:
+        j, i = bad[0]
+        raise ValueError(f"{where}: trial {j - 1}'s end logs coupling[{i}] = {c[j, i]}, not a node of 0..{n - 1}")
+    return c
+
+
+@dataclasses.dataclass(frozen=True)
+class DecisionCheck:
+    """A mode adapt log's trial ends against its controller's protocol (`check_decisions`).
+
+    Attributes:
+      trials_checked: trial ends checked (up to the first that breaks the protocol).
+      accepted: how many of them accepted.
+      first_bad_trial: the first (0-based) trial whose end breaks the protocol; None if none.
+      reason: what it breaks, in words; None if none.
+    """
+
+    trials_checked: int
+    accepted: int
+    first_bad_trial: int | None = None
+    reason: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.first_bad_trial is None
+
+    def summary(self) -> str:
+        if self.ok:
+            return (f"Trial ends: {self.trials_checked} decisions follow the controller's protocol "
+                    f"({self.accepted} accepted).")
+        return f"Trial ends: trial {self.first_bad_trial} breaks the controller's protocol: {self.reason}."
+
+
+def check_decisions(log: dict, settings: dict) -> DecisionCheck:
+    """Check every trial end of a mode adapt log against the protocol of its controller
+    (`controller_settings`), on the log's own numbers, in double as the controller
+    computes them:
+      - the trial's fitness is the mean of its T steps' f, summed in step order;
+      - the decision: accept iff that fitness > the best so far ("greater"; >= for
+        "greater_equal"); the logged best is the new best;
+      - the next candidate: after an accept with retest, the same coupling and q = 0;
+        otherwise q_min <= q <= q_max and the candidate is the best coupling with sensors
+        moved to allowed nodes (every node, or all but the two outputs with
+        exclude_outputs): "distinct_uncoupled" moves exactly q sensors, each to a node no
+        other sensor of the candidate feeds; "with_replacement" moves at most q.
+    Which sensors and nodes were drawn is not checked (ARGoS's random draws are its own)."""
+    if settings.get("mode") != "adapt":
+        raise ValueError(f"check_decisions: the controller is mode {settings.get('mode')!r}, not 'adapt'")
+    T = int(settings["trial_ticks"])
+    f = np.asarray(log["fitness"], np.float64).tolist()
+    allowed = np.ones(int(settings["n"]), bool)
+    if settings["exclude_outputs"]:
+        allowed[np.asarray(settings["outputs"])] = False
+    greater = settings["acceptance"] == "greater"
+    best_f, best = float(settings["best_fitness"]), np.asarray(settings["best_coupling"])
+    cand = np.asarray(settings["coupling"])
+    accepted = 0
+
+    def bad(reason: str) -> DecisionCheck:
+        return DecisionCheck(j, accepted, j, reason)
+
+    for j in range(len(log["event_step"])):
+        total = 0.0
+        for v in f[j * T:(j + 1) * T]:  # the controller's running sum, in step order
+            total += v
+        tf = total / T
+        got = float(log["trial_fitness"][j])
+        if got != tf:
+            return bad(f"its logged fitness {got!r} is not the mean of its {T} steps' f, {tf!r}")
+        accept = tf > best_f if greater else tf >= best_f
+        event = str(log["event"][j])
+        if event != ("accept" if accept else "reject"):
+            rel = (">" if greater else ">=") if accept else ("<=" if greater else "<")
+            return bad(f"logged {event!r}, but its fitness {tf!r} {rel} the best so far {best_f!r} (acceptance "
+                       f"{settings['acceptance']!r})")
+        if accept:
+            best, best_f = cand, tf
+            accepted += 1
+        if float(log["best_fitness"][j]) != best_f:
+            return bad(f"logged best fitness {float(log['best_fitness'][j])!r}, expected {best_f!r}")
+        new, q = np.asarray(log["coupling"][j]), int(log["q"][j])
+        if ((new < 0) | (new >= allowed.size)).any():
+            return bad(f"its coupling {new.tolist()} holds nodes outside 0..{allowed.size - 1}")
+        if accept and settings["retest"]:
+            if q != 0 or not np.array_equal(new, cand):
+                return bad(f"an accept with retest goes on with the same coupling and q = 0; logged q = {q} and "
+                           f"{int(np.sum(new != cand))} sensors moved")
+        else:
+            if not settings["q_min"] <= q <= settings["q_max"]:
+                return bad(f"q = {q}, outside q_min..q_max = {settings['q_min']}..{settings['q_max']}")
+            moved = np.flatnonzero(new != best)
+            if settings["perturbation"] == "distinct_uncoupled":
+                nodes = new[moved]
+                if len(moved) != q:
+                    return bad(f"q = {q}, but {len(moved)} sensors differ from the best coupling "
+                               "(distinct_uncoupled moves exactly q)")
+                if len(set(nodes.tolist())) != len(nodes) or np.isin(nodes, np.delete(new, moved)).any():
+                    return bad(f"a moved sensor feeds a node another sensor feeds (sensors {moved.tolist()} -> "
+                               f"nodes {nodes.tolist()}; distinct_uncoupled moves to uncoupled nodes)")
+            elif len(moved) > q:
+                return bad(f"q = {q}, but {len(moved)} sensors differ from the best coupling")
+            if not allowed[new[moved]].all():
+                return bad(f"sensors {moved.tolist()} move to nodes {new[moved].tolist()}, not all allowed "
+                           "(exclude_outputs: not the output nodes)")
+        cand = new
+    return DecisionCheck(len(log["event_step"]), accepted)
+
+
 # ----------------------------------------------------------------------------- run directories
 EXPORT_INFO = "export.json"
 
@@ -1314,12 +1579,14 @@ def pick_rows(hist: dict, spec: str) -> list[int]:
 
 
 def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str = "fixed", noise=None,
-               log: bool = True) -> list[Path]:
+               log: bool = True, random: str = "math", argos_seed: int | None = None) -> list[Path]:
     """Export replicas (history rows) of a finished run for ARGoS, one directory each
     (`out`/row<R>): the robot of its `trial` ("best" or "last") with that trial's genome,
     starting at rest at that trial's start pose with that trial's node values, in the
     run's arena, for the run's experiment length. `noise`: the reading noise to give
-    ARGoS (default: the run's; 0 makes `import-log` comparisons exact). A row whose robot
+    ARGoS (default: the run's; 0 makes `import-log` comparisons exact). `random`: where mode
+    adapt's draws come from (`lua_controller`'s; "argos" needs mode adapt); `argos_seed`:
+    the experiment's `random_seed` (None: ARGoS seeds from the clock). A row whose robot
     shares its arena (`robot.count` > 1) exports the whole arena once, however many of its
     rows are given, into `out`/arena<first>-<last> (`_plan_arena`).
     Raises ValueError for an unfinished run, a replica that does not exist, or an arena,
@@ -1334,6 +1601,14 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     if meta.get("status") != "finished" or not (run_dir / "final.npz").exists():
         raise ValueError(f"{run_dir}: the run is not finished (status {meta.get('status')!r}); finish it with "
                          f"`bnjax resume {shlex.quote(str(run_dir))}` before exporting")
+    if random not in RANDOM_SOURCES:
+        raise ValueError(f"random = {random!r}; allowed: {list(RANDOM_SOURCES)}")
+    if random != "math" and mode != "adapt":
+        raise ValueError(f"random = {random!r}: only mode 'adapt' draws random numbers (the coupling of mode "
+                         f"{mode!r} is fixed)")
+    if argos_seed is not None and (isinstance(argos_seed, bool) or not isinstance(argos_seed, (int, np.integer))
+                                   or not 0 <= argos_seed < 2**32):
+        raise ValueError(f"argos_seed = {argos_seed!r}: ARGoS's random_seed must be an integer in [0, 2^32)")
     cells = exp.cells()
     for row in rows:  # a config value the controller cannot drive: named by its field, before any work
         cell = cells[int(hist["cell"][row])]
@@ -1349,7 +1624,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
             if first not in arenas:
                 arenas.add(first)
                 planned.append(_plan_arena(run_dir, exp, hist, list(range(first, first + m)), out, trial=trial,
-                                           mode=mode, noise=noise, log=log))
+                                           mode=mode, noise=noise, log=log, random=random, argos_seed=argos_seed))
             continue
         params, start, ticks, epoch = rundir.replay_start(run_dir, exp, hist, row, trial)
         group = exp.programs()[int(hist["program"][row])]
@@ -1367,12 +1642,13 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
                               saturation=float(params.saturation), threshold=float(params.threshold),
                               wheel_speed=float(params.wheel_speed),
                               best_fitness=float(hist["best_fitness"][row, int(hist["epochs_done"]) - 1]),
-                              reach=open_reach(cell, float(params.wheel_speed)), **adapt)
+                              reach=open_reach(cell, float(params.wheel_speed)), random_seed=argos_seed,
+                              **adapt, **({"random": random} if mode == "adapt" else {}))
         info = {"run": str(run_dir), "row": row, "n": int(hist["n"][row]), "bias": float(hist["bias"][row]),
                 "encoding": str(hist["encoding"][row]), "replica": int(hist["replica"][row]), "trial": trial,
                 "physics": program.protocol.physics,
                 "trial_index": epoch, "mode": mode, "pose": pose, "noise": level, "ticks": ticks,
-                "bot_wheel_speed": program.bot.wheel_speed,
+                "random": random, "argos_seed": argos_seed, "bot_wheel_speed": program.bot.wheel_speed,
                 "fitness_in_bnjax": float(hist["fitness"][row, epoch]),
                 "nodes": np.asarray(start.nodes).tolist(), "coupling": np.asarray(params.coupling).tolist()}
         # robot.npz is the robot as exported: the experiment's noise level, not the run's
@@ -1400,7 +1676,8 @@ def open_reach(cell: dict, wheel_speed: float) -> float:
     return float(wheel_speed) * int(cell["protocol.trials"]) * int(cell["protocol.ticks"]) / TICKS_PER_SECOND
 
 
-def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: str, mode: str, noise, log: bool):
+def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: str, mode: str, noise, log: bool,
+                random: str = "math", argos_seed: int | None = None):
     """The export of one arena of M robots (its history rows, in robot order): (directory
     `out`/arena<first>-<last>, {file: text}, export.json's record, {robot file: params}).
     Every robot starts at rest at its pose of the arena's `trial` ("best": the arena's best
@@ -1432,19 +1709,22 @@ def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: 
             p.network, np.asarray(p.coupling), np.asarray(st.nodes[j]), dual=bool(p.dual), mode=mode, ticks=ticks,
             log_path=robot_file(LOG_FILE, j) if log else None, log_poses=log, saturation=float(p.saturation),
             threshold=float(p.threshold), wheel_speed=float(p.wheel_speed),
-            best_fitness=float(hist["best_fitness"][r, e_last]), **adapt)
+            best_fitness=float(hist["best_fitness"][r, e_last]), **adapt, **({"random": random} if adapt else {}))
     speed = max(float(p.wheel_speed) for p in one)
     texts[EXPERIMENT_FILE] = argos_experiment(one[0].arena, trials=int(cell["protocol.trials"]), ticks=ticks, poses=poses,
-                                              noise=level, positioning=log, reach=open_reach(cell, speed))
+                                              noise=level, positioning=log, reach=open_reach(cell, speed),
+                                              random_seed=argos_seed)
     texts[README_FILE] = readme_text(n=int(hist["n"][first]), dual=bool(one[0].dual), mode=mode,
                                      trials=int(cell["protocol.trials"]), ticks=ticks, noise=level,
                                      log_path=LOG_FILE if log else None, log_poses=log,
                                      source=f"{run_dir} rows {first}-{last}, trial {epoch + 1} ({trial})",
-                                     wheel_speed=float(one[0].wheel_speed), robots=m)
+                                     wheel_speed=float(one[0].wheel_speed), robots=m, random=random,
+                                     random_seed=argos_seed)
     info = {"run": str(run_dir), "rows": rows, "robots": m, "n": int(hist["n"][first]),
             "bias": float(hist["bias"][first]), "encoding": str(hist["encoding"][first]),
             "replica": int(hist["replica"][first]), "trial": trial, "physics": program.protocol.physics,
             "trial_index": epoch, "mode": mode, "poses": poses, "noise": level, "ticks": ticks,
+            "random": random, "argos_seed": argos_seed,
             "bot_wheel_speed": program.bot.wheel_speed,
             "fitness_in_bnjax": [float(hist["fitness"][r, epoch]) for r in rows],
             "nodes": np.asarray(st.nodes).tolist(), "couplings": np.asarray(params.coupling).tolist()}
@@ -1491,7 +1771,7 @@ def _check_row_dir(d: Path, info: dict) -> None:
             return isinstance(old[k], (int, float)) and np.float32(old[k]) == np.float32(info[k])
         return old[k] == info[k]
 
-    asked = ["row", "rows", "trial", "mode", "noise"]  # what the command chose: named alone when they differ
+    asked = ["row", "rows", "trial", "mode", "noise", "random", "argos_seed"]  # what the command chose: named alone
     rest = [k for k in info if k not in asked and k != "run"]  # what follows from it (another run's robot)
     differ = ([k for k in asked if k in old and (k not in info or not same(k))]
               or [k for k in rest if k in old and not same(k)])
@@ -1556,79 +1836,135 @@ def load_robot(path):
                                threshold=jnp.asarray(a["threshold"]), wheel_speed=jnp.asarray(a["wheel_speed"]))
 
 
-def comparison_rollout(export_dir, steps: int):
-    """bnjax's rollout from the exported starting condition (at rest at the exported pose,
-    the exported node values, no previous readings, the export's noise level), as ARGoS
-    starts it: a `robot.Tick` record of `steps` ticks."""
-    import jax
-    import jax.numpy as jnp
+class ExportReplay:
+    """bnjax's side of an export, a stretch of ticks at a time: its robot (or arena) from
+    the exported starting condition (at rest at the exported pose, the exported node
+    values, no previous readings, the export's noise level), as ARGoS starts it.
 
-    from bnjax import robot, rundir
+    `ExportReplay.of(export_dir)` builds it; `run(ticks, coupling)` rolls out `ticks` more
+    ticks with the given coupling (int[24] for one robot, int[M, 24] for an arena; None:
+    the exported one) and returns one `robot.Tick` record ([ticks] arrays) per robot.
+    `comparison_rollout` runs it through a log's couplings; a stand-in for ARGoS
+    (scripts/check_export.py) through its controllers' choices, trial by trial.
+    Attributes: info (export.json's record), robots (M; 1 for a one-robot export),
+    arena (whether the export is an arena's), ticks_done.
+    """
 
-    d = Path(export_dir)
-    fix = "delete the directory and export the row again, or export into another --out"
-    try:
-        info = json.loads((d / EXPORT_INFO).read_text())
-    except ValueError as e:
-        raise ValueError(f"{d / EXPORT_INFO} is damaged ({e}); {fix}") from None
-    arena = isinstance(info, dict) and "robots" in info
-    need = ("run", "rows", "robots", "trial", "n", "poses", "nodes", "noise") if arena else \
-        ("run", "row", "trial", "n", "pose", "nodes", "noise")
-    missing = [k for k in need if not isinstance(info, dict) or k not in info]
-    if missing:
-        raise ValueError(f"{d / EXPORT_INFO} is not an export's record (no {', '.join(missing)}); {fix}")
-    if arena:
-        return _arena_rollout(d, info, steps), info
-    if (d / ROBOT_FILE).exists():
-        params = load_robot(d / ROBOT_FILE)
-    else:  # an export written before robot.npz existed: rebuild from its run
-        exp, hist, _ = rundir.load(info["run"])
-        params, _, _, _ = rundir.replay_start(info["run"], exp, hist, info["row"], info["trial"])
-    params = dataclasses.replace(params, noise=jnp.float32(info["noise"]))
-    # the run's own contact model (exports written before the field existed: the rule)
-    st = robot.init_state(jax.random.key(0), info["n"], tuple(info["pose"]), physics=info.get("physics", "rule"),
-                          arena=params.arena)
-    st = dataclasses.replace(st, nodes=jnp.asarray(info["nodes"], jnp.uint8))
-    # the run's robot constants: its program's wheel speed (the solver's drive); an export
-    # written before it was recorded: the robot's own speed (the foot-bot's, unless changed)
-    speed = info.get("bot_wheel_speed")
-    if speed is None:
-        own = float(params.wheel_speed)
-        speed = FOOTBOT.wheel_speed if np.float32(own) == np.float32(FOOTBOT.wheel_speed) else own
-    bot = footbot_at(speed)
-    # the pose is the run's own (in an arena without walls, possibly beyond its obstacles)
-    _, _, rec = robot.rollout(params, st, steps, record=True, bot=bot, bounds=False)
-    return rec, info
+    def __init__(self, params, state, bot, info: dict, arena: bool):
+        self.params, self.state, self.bot, self.info, self.arena = params, state, bot, info, arena
+        self.robots = int(info["robots"]) if arena else 1
+        self.ticks_done = 0
+
+    @classmethod
+    def of(cls, export_dir) -> ExportReplay:
+        import jax
+        import jax.numpy as jnp
+
+        from bnjax import robot, rundir, swarm
+
+        d = Path(export_dir)
+        fix = "delete the directory and export the row again, or export into another --out"
+        try:
+            info = json.loads((d / EXPORT_INFO).read_text())
+        except ValueError as e:
+            raise ValueError(f"{d / EXPORT_INFO} is damaged ({e}); {fix}") from None
+        arena = isinstance(info, dict) and "robots" in info
+        need = ("run", "rows", "robots", "trial", "n", "poses", "nodes", "noise") if arena else \
+            ("run", "row", "trial", "n", "pose", "nodes", "noise")
+        missing = [k for k in need if not isinstance(info, dict) or k not in info]
+        if missing:
+            raise ValueError(f"{d / EXPORT_INFO} is not an export's record (no {', '.join(missing)}); {fix}")
+        if arena:
+            m = int(info["robots"])
+            files = [d / robot_file(ROBOT_FILE, j) for j in range(m)]
+            gone = [f.name for f in files if not f.is_file()]
+            if gone:
+                raise ValueError(f"{d}: the arena export lacks {', '.join(gone)}; export the arena again into "
+                                 "another --out")
+            ps = [load_robot(f) for f in files]
+            params = jax.tree.map(lambda *x: jnp.stack(x), *ps)
+            params = dataclasses.replace(params, noise=jnp.full((m,), info["noise"], jnp.float32))
+            poses = np.asarray(info["poses"], np.float64)
+            nodes = np.asarray(info["nodes"], np.uint8)
+            if poses.shape != (m, 3) or nodes.shape != (m, int(info["n"])):
+                raise ValueError(f"{d / EXPORT_INFO}: poses {poses.shape} and nodes {nodes.shape} do not hold {m} "
+                                 f"robots of n = {info['n']}; export the arena again into another --out")
+            st = swarm.init_state(jax.random.split(jax.random.key(0), m), int(info["n"]), poses, ps[0].arena)
+            st = dataclasses.replace(st, robots=dataclasses.replace(st.robots, nodes=jnp.asarray(nodes)))
+            return cls(params, st, footbot_at(info["bot_wheel_speed"]), info, True)
+        if (d / ROBOT_FILE).exists():
+            params = load_robot(d / ROBOT_FILE)
+        else:  # an export written before robot.npz existed: rebuild from its run
+            exp, hist, _ = rundir.load(info["run"])
+            params, _, _, _ = rundir.replay_start(info["run"], exp, hist, info["row"], info["trial"])
+        params = dataclasses.replace(params, noise=jnp.float32(info["noise"]))
+        # the run's own contact model (exports written before the field existed: the rule)
+        st = robot.init_state(jax.random.key(0), info["n"], tuple(info["pose"]), physics=info.get("physics", "rule"),
+                              arena=params.arena)
+        st = dataclasses.replace(st, nodes=jnp.asarray(info["nodes"], jnp.uint8))
+        # the run's robot constants: its program's wheel speed (the solver's drive); an export
+        # written before it was recorded: the robot's own speed (the foot-bot's, unless changed)
+        speed = info.get("bot_wheel_speed")
+        if speed is None:
+            own = float(params.wheel_speed)
+            speed = FOOTBOT.wheel_speed if np.float32(own) == np.float32(FOOTBOT.wheel_speed) else own
+        return cls(params, st, footbot_at(speed), info, False)
+
+    def run(self, ticks: int, coupling=None) -> list:
+        """`ticks` more ticks with `coupling` (None: the one in force; int[24], or int[M, 24]
+        for an arena), which then stays in force: one `robot.Tick` of NumPy [ticks] arrays per
+        robot."""
+        import jax
+        import jax.numpy as jnp
+
+        from bnjax import robot, swarm
+
+        if coupling is not None:
+            c = np.asarray(coupling)
+            want = (self.robots, NUM_SENSORS) if self.arena else (NUM_SENSORS,)
+            if c.shape != want:
+                raise ValueError(f"coupling of shape {c.shape}: this export's replay takes {want}")
+            self.params = dataclasses.replace(self.params, coupling=jnp.asarray(c, self.params.coupling.dtype))
+        if self.arena:
+            self.state, _, _, rec = swarm.rollout(self.params, self.state, int(ticks), record=True, bot=self.bot)
+            rec = jax.tree.map(np.asarray, rec)
+            out = [robot.Tick(rec.pos[:, j], rec.heading[:, j], rec.readings[:, j], rec.bits[:, j], rec.wheels[:, j],
+                              rec.fitness[:, j]) for j in range(self.robots)]
+        else:
+            # the pose is the run's own (in an arena without walls, possibly beyond its obstacles)
+            self.state, _, rec = robot.rollout(self.params, self.state, int(ticks), record=True, bot=self.bot,
+                                               bounds=False)
+            out = [robot.Tick(*[np.asarray(x) for x in rec])]
+        self.ticks_done += int(ticks)
+        return out
 
 
-def _arena_rollout(d: Path, info: dict, steps: int) -> list:
-    """bnjax's rollout of an arena export from its starting condition (every robot at rest
-    at its pose with its node values, the export's noise level): one `robot.Tick` record
-    of `steps` ticks per robot, robot j's part of the arena's `swarm.rollout`."""
-    import jax
-    import jax.numpy as jnp
+def comparison_rollout(export_dir, steps: int, couplings=None):
+    """bnjax's rollout from the exported starting condition (`ExportReplay`): (a
+    `robot.Tick` record of `steps` ticks, or a list of one per robot for an arena export;
+    export.json's record).
 
-    from bnjax import robot, swarm
+    couplings: None (the exported coupling throughout: mode fixed), or the coupling of
+    each trial of `info["ticks"]` ticks, int[trials, 24] (arena: int[trials, M, 24]), as
+    `log_couplings` reads them from mode adapt logs; trial j's ticks jT .. (j+1)T - 1 run
+    with couplings[j]."""
+    rp = ExportReplay.of(export_dir)
+    if couplings is None:
+        recs = rp.run(steps)
+    else:
+        T = int(rp.info["ticks"])
+        couplings = np.asarray(couplings)
+        if len(couplings) * T < steps:
+            raise ValueError(f"{len(couplings)} trials' couplings of {T} ticks cannot cover {steps} ticks")
+        parts = [rp.run(min(T, steps - t), couplings[t // T]) for t in range(0, steps, T)]
+        recs = [_record_concat([p[j] for p in parts]) for j in range(rp.robots)]
+    return (recs if rp.arena else recs[0]), rp.info
 
-    m = int(info["robots"])
-    files = [d / robot_file(ROBOT_FILE, j) for j in range(m)]
-    gone = [f.name for f in files if not f.is_file()]
-    if gone:
-        raise ValueError(f"{d}: the arena export lacks {', '.join(gone)}; export the arena again into another --out")
-    ps = [load_robot(f) for f in files]
-    params = jax.tree.map(lambda *x: jnp.stack(x), *ps)
-    params = dataclasses.replace(params, noise=jnp.full((m,), info["noise"], jnp.float32))
-    poses = np.asarray(info["poses"], np.float64)
-    nodes = np.asarray(info["nodes"], np.uint8)
-    if poses.shape != (m, 3) or nodes.shape != (m, int(info["n"])):
-        raise ValueError(f"{d / EXPORT_INFO}: poses {poses.shape} and nodes {nodes.shape} do not hold {m} robots "
-                         f"of n = {info['n']}; export the arena again into another --out")
-    st = swarm.init_state(jax.random.split(jax.random.key(0), m), int(info["n"]), poses, ps[0].arena)
-    st = dataclasses.replace(st, robots=dataclasses.replace(st.robots, nodes=jnp.asarray(nodes)))
-    _, _, _, rec = swarm.rollout(params, st, steps, record=True, bot=footbot_at(info["bot_wheel_speed"]))
-    rec = jax.tree.map(np.asarray, rec)
-    return [robot.Tick(rec.pos[:, j], rec.heading[:, j], rec.readings[:, j], rec.bits[:, j], rec.wheels[:, j],
-                       rec.fitness[:, j]) for j in range(m)]
+
+def _record_concat(records):
+    from bnjax import robot
+
+    return robot.Tick(*[np.concatenate(x) for x in zip(*records)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1676,8 +2012,44 @@ def import_log(export_dir, log_path=None) -> Comparison | ArenaComparison:
     else:
         log = read_log(d / LOG_FILE)
     steps = int(np.asarray(log["step"]).max()) + 1
-    rec, info = comparison_rollout(d, steps)
-    return compare(log, rec)
+    return _compare_logs(d, [log], [CONTROLLER_FILE], [str(log_path or d / LOG_FILE)], steps)[0]
+
+
+def _compare_logs(d: Path, logs: list, controllers: list[str], wheres: list[str], steps: int) -> list[Comparison]:
+    """Each robot's log against its part of the export's replay (`ExportReplay`). Mode
+    fixed: one rollout with the exported couplings. Mode adapt: trial by trial with the
+    couplings each log says its controller went on with (`log_couplings`), so a life that
+    adapts is compared whole, and each log's trial ends are checked against its
+    controller's protocol (`check_decisions`)."""
+    rp = ExportReplay.of(d)
+    mode = rp.info.get("mode", "fixed")
+    for lg, w in zip(logs, wheres):
+        if str(lg["mode"]) != mode:
+            raise ValueError(f"{w}: a mode {str(lg['mode'])!r} log, and this export is mode {mode!r}: give the log "
+                             "of this export's run")
+    if mode != "adapt":
+        return [compare(lg, r) for lg, r in zip(logs, rp.run(steps))]
+    settings = []
+    for name in controllers:
+        try:
+            settings.append(controller_settings((d / name).read_text()))
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{d / name}: cannot read the exported controller's settings ({e}); export the row "
+                             "again into another --out") from None
+    own = np.asarray(rp.params.coupling).reshape(rp.robots, NUM_SENSORS)
+    for j, st in enumerate(settings):
+        if not np.array_equal(st["coupling"], own[j]):
+            saved = robot_file(ROBOT_FILE, j) if rp.arena else ROBOT_FILE
+            raise ValueError(f"{d / controllers[j]}: its coupling differs from {saved}'s (the controller was edited "
+                             "after the export?); export the row again into another --out")
+    T, n = int(rp.info["ticks"]), int(rp.info["n"])
+    per = [log_couplings(lg, st["coupling"], steps, n=n, trial_ticks=T, where=w)
+           for lg, st, w in zip(logs, settings, wheres)]
+    couplings = np.stack(per, axis=1) if rp.arena else per[0]
+    parts = [rp.run(min(T, steps - t), couplings[t // T]) for t in range(0, steps, T)]
+    recs = [_record_concat([p[j] for p in parts]) for j in range(rp.robots)]
+    return [dataclasses.replace(compare(lg, r), decisions=check_decisions(lg, st))
+            for lg, r, st in zip(logs, recs, settings)]
 
 
 def _import_arena_logs(d: Path, info: dict, log_dir) -> ArenaComparison:
@@ -1691,7 +2063,9 @@ def _import_arena_logs(d: Path, info: dict, log_dir) -> ArenaComparison:
         raise ValueError(f"{where}: no {', '.join(gone)}: run the export in ARGoS first (cd {shlex.quote(str(d))} && "
                          f"argos3 -c {EXPERIMENT_FILE} writes every robot's log), or give their directory with --log")
     logs = [read_log(p) for p in paths]
-    steps = max(int(np.asarray(lg["step"]).max()) for lg in logs) + 1
-    recs, _ = comparison_rollout(d, steps)
-    return ArenaComparison(tuple(compare(lg, rec) for lg, rec in zip(logs, recs)))
+    last = [int(np.asarray(lg["step"]).max()) for lg in logs]
+    # mode adapt replays each robot with the couplings its log names, so no further than the shortest log
+    steps = (min(last) if info.get("mode") == "adapt" else max(last)) + 1
+    ctrls = [robot_file(CONTROLLER_FILE, j) for j in range(len(paths))]
+    return ArenaComparison(tuple(_compare_logs(d, logs, ctrls, [str(p) for p in paths], steps)))
 

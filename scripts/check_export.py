@@ -1,7 +1,9 @@
 """Check exported robots without ARGoS: drive each exported Lua controller, in a real Lua
 interpreter (lupa), with the readings of bnjax's rollout from the exported start (a
 stand-in for ARGoS's `robot` table, the harness of tests/test_export.py), then read the
-log it wrote back with `bnjax import-log`'s comparison. With an export made with
+log it wrote back with `bnjax import-log`'s comparison. A `--mode adapt` export runs in
+closed loop, a trial at a time: bnjax rolls out each trial with the couplings the
+controllers chose at the previous trial's end, and import-log checks their decisions. With an export made with
 `--noise 0` the comparison is exact; with the run's noise, bnjax's readings carry bnjax's
 own noise stream, which the stand-in passes to the controller, so it is exact too (in
 ARGoS the noise stream is ARGoS's and only the statistics can agree).
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import sys
 import tempfile
 from pathlib import Path
@@ -28,29 +31,55 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
-def check(d: Path, ticks: int) -> tuple[str, bool]:
-    """(one line on the export `d`, whether the controller's log matched bnjax tick for tick)."""
+def stand_in(d: Path, ticks: int, log_dir: Path) -> dict:
+    """Run the export `d` for `ticks` ticks with the stand-in for ARGoS: every controller
+    of it in its own Lua state (lupa), fed its robot's readings and poses of bnjax's replay
+    (`export.ExportReplay`), writing its log into `log_dir` under its own name. Mode adapt
+    runs in closed loop, a trial at a time: each trial is rolled out with the couplings the
+    controllers chose at the previous trial's end. A `--random argos` controller's
+    robot.random.uniform_int(lo, hi) is Python's random.Random("<argos_seed>/<robot>")
+    giving lo .. hi - 1, not ARGoS's generator. Returns export.json's record."""
     from test_export import LuaRobot
 
     from bnjax import export
 
+    rp = export.ExportReplay.of(d)
+    info, arena = rp.info, rp.arena  # several robots: one record, controller and log per robot
+    adapt = info["mode"] == "adapt"
+    span = int(info["ticks"]) if adapt else ticks
+    names = ([(export.robot_file(export.CONTROLLER_FILE, j), export.robot_file(export.LOG_FILE, j))
+              for j in range(info["robots"])] if arena else [(export.CONTROLLER_FILE, export.LOG_FILE)])
+    luas = []
+    for j, (ctrl, logname) in enumerate(names):
+        src = (d / ctrl).read_text().replace(f'"{logname}"', json.dumps(str(Path(log_dir) / logname)))
+        lua = LuaRobot(src, positioning="quaternion")
+        if export.controller_settings(src)["random"] == "argos":  # robot.random: a Lua function, as ARGoS's
+            rng = random.Random(f"{info.get('argos_seed')}/{j}")
+            lua.L.eval("function(f) robot.random = {uniform_int = function(a, b) return f(a, b) end} end")(
+                lambda lo, hi, rng=rng: rng.randint(int(lo), int(hi) - 1))
+        lua.init()
+        luas.append(lua)
+    for t in range(0, ticks, span):
+        coupling = None
+        if adapt:
+            coupling = np.stack([lua.coupling() for lua in luas]) if arena else luas[0].coupling()
+        for lua, rec in zip(luas, rp.run(min(span, ticks - t), coupling)):
+            lua.run(rec.readings, poses=np.concatenate([rec.pos, rec.heading[:, None]], axis=1))
+    for lua in luas:
+        lua.g.destroy()  # closes the log
+    return info
+
+
+def check(d: Path, ticks: int) -> tuple[str, bool]:
+    """(one line on the export `d`, whether the controller's log matched bnjax tick for tick
+    and, in mode adapt, its trial ends followed its protocol)."""
+    from bnjax import export
+
     if not (d / export.EXPORT_INFO).is_file():
         return f"{d}: not an export directory (no {export.EXPORT_INFO}; `bnjax export` writes one per row or arena)", False
-    info = json.loads((d / export.EXPORT_INFO).read_text())
-    recs, _ = export.comparison_rollout(d, ticks)
-    arena = "robots" in info  # several robots: one record, controller and log per robot
-    recs = recs if arena else [recs]
     with tempfile.TemporaryDirectory() as tmp:
-        names = ([(export.robot_file(export.CONTROLLER_FILE, j), export.robot_file(export.LOG_FILE, j))
-                  for j in range(info["robots"])] if arena else [(export.CONTROLLER_FILE, export.LOG_FILE)])
-        for rec, (ctrl, logname) in zip(recs, names):
-            rec = type(rec)(*[np.asarray(x) for x in rec])
-            log = Path(tmp) / logname
-            src = (d / ctrl).read_text().replace(f'"{logname}"', json.dumps(str(log)))
-            lua = LuaRobot(src, positioning="quaternion")
-            lua.init()
-            lua.run(rec.readings, poses=np.concatenate([rec.pos, rec.heading[:, None]], axis=1))
-            lua.g.destroy()
+        info = stand_in(d, ticks, Path(tmp))
+        arena, adapt = "robots" in info, info["mode"] == "adapt"
         cmp = export.import_log(d, tmp if arena else Path(tmp) / export.LOG_FILE)
     what = f"{info['robots']} robots of one arena, " if arena else ""
     lines = cmp.summary().splitlines()
@@ -59,8 +88,11 @@ def check(d: Path, ticks: int) -> tuple[str, bool]:
         worst = max(c.max_fitness_diff for c in cmp.robots)
         said = (f"every robot: {cmp.robots[0].ticks_compared} ticks compared, identical sensor and wheel bits; "
                 f"fitness within {worst:.3g}")
+        if adapt:
+            said += (f"; every robot's {cmp.robots[0].decisions.trials_checked} trial ends follow its protocol "
+                     f"({sum(c.decisions.accepted for c in cmp.robots)} accepted in all)")
     elif arena:
-        said = "; ".join(line for line in lines if "divergence" in line)
+        said = "; ".join(f"robot {j}: {c.summary()}" for j, c in enumerate(cmp.robots) if not c.ok)
     return (f"{d}: {what}n = {info['n']}, bias {info['bias']}, replica {info['replica']}, mode {info['mode']}, "
             f"noise {info['noise']}: {ticks} ticks, {said}"), cmp.ok
 

@@ -63,3 +63,14 @@ def finished_run(config: dict, out: Path) -> Path:
     finally:
         run.close()
     return out
+
+
+def check_export_script():
+    """scripts/check_export.py as a module: `stand_in` (the exported controllers run in lupa
+    on bnjax's replay, closed loop in mode adapt) and `check`."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("check_export", Path(__file__).parents[1] / "scripts" / "check_export.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

@@ -6,8 +6,10 @@ fitness), in fixed mode and, with an injected random stream, in adapt mode."""
 import dataclasses
 import math
 import random
+import re
 import types
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import bnjax  # noqa: F401  (first: the CPU determinism flag)
 import jax
@@ -374,6 +376,8 @@ def test_adapt_mode_matches_protocol_model(name, tmp_path):
     assert {"accept", "reject"} <= set(log["event"].tolist()), "the case should both accept and reject"
     rep = export.compare(log, records)
     assert rep.ok and rep.max_pose_diff is None, rep.summary()
+    dec = export.check_decisions(log, export.controller_settings(src))
+    assert dec.ok and dec.trials_checked == trials and dec.accepted == [e[0] for e in events].count("accept"), dec
 
 
 def test_adapt_uses_math_random_by_default():
@@ -774,3 +778,244 @@ def test_fixed_mode_matches_bnjax_for_any_k(k, tmp_path):
 def test_the_k3_controller_keeps_its_unrolled_lookup():
     src = export.lua_controller(bn.random_network(jax.random.key(0), 30, 0.5), np.arange(24))
     assert "y[i] = TT[TB[i] + x[I1[i]] + 2 * x[I2[i]] + 4 * x[I3[i]]]" in src and "IN[i]" not in src
+
+
+# ----------------------------------------------------------------------------- reading a controller and its log back
+STORED = {"best": "best/row372", "median": "median/row300", "best_noise0": "best_noise0/row372",
+          "best_adapt": "best_adapt/row372"}
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "export"
+
+
+@pytest.mark.parametrize("name", sorted(STORED))
+def test_stored_controllers_are_what_the_code_writes_from_their_own_settings(name):
+    """`controller_settings` reads a stored export's data block, and `lua_controller` given
+    those settings and the export's robot.npz writes the stored file byte for byte: every
+    field is read back, and the template (a math.random controller's included) is as it was."""
+    d = RESULTS / STORED[name]
+    src = (d / export.CONTROLLER_FILE).read_text()
+    st = export.controller_settings(src)
+    p = export.load_robot(d / export.ROBOT_FILE)
+    np.testing.assert_array_equal(st["coupling"], np.asarray(p.coupling))
+    np.testing.assert_array_equal(st["outputs"], np.asarray(p.network.outputs))
+    assert st["n"] == 100 and st["k"] == 3 and st["random"] == "math" and st["seed"] is None
+    keys = ("perturbation", "q_min", "q_max", "exclude_outputs", "acceptance", "retest", "best_fitness", "saturation",
+            "threshold", "log_path", "log_poses", "seed", "check_angles", "random")
+    again = export.lua_controller(p.network, st["coupling"], st["nodes0"], dual=st["dual"], mode=st["mode"],
+                                  ticks=st["trial_ticks"], best_coupling=st["best_coupling"],
+                                  wheel_speed=st["speed"] / 100, **{k: st[k] for k in keys})
+    assert again == src
+
+
+def test_controller_settings_reads_every_kind_of_value():
+    net = bn.random_network(jax.random.key(3), 30, 0.5, k=2)
+    c = np.random.default_rng(0).integers(0, 30, 24)
+    src = export.lua_controller(net, c, np.arange(30) % 2, dual=True, mode="adapt", ticks=7, best_fitness=-math.inf,
+                                best_coupling=np.arange(24), log_path='logs/"odd" -- name.csv', random="argos",
+                                acceptance="greater_equal", q_min=0, q_max=3, exclude_outputs=False, saturation=0.9)
+    st = export.controller_settings(src)
+    assert st["k"] == 2 and st["dual"] is True and st["mode"] == "adapt" and st["trial_ticks"] == 7
+    assert st["best_fitness"] == -math.inf and st["log_path"] == 'logs/"odd" -- name.csv' and st["random"] == "argos"
+    assert (st["acceptance"], st["q_min"], st["q_max"], st["exclude_outputs"]) == ("greater_equal", 0, 3, False)
+    assert st["saturation"] == 0.9 and st["seed"] is None
+    np.testing.assert_array_equal(st["coupling"], c)
+    np.testing.assert_array_equal(st["best_coupling"], np.arange(24))
+    np.testing.assert_array_equal(st["nodes0"], np.arange(30) % 2)
+    with pytest.raises(ValueError, match=r"not a bnjax controller \(no 'BNJAX = \{' data block\)"):
+        export.controller_settings("print('hello')")
+
+
+def _adapt_log(tmp_path, settings, seed, *, trials=12, n=40, c0=None):
+    """A mode adapt controller run in Lua on uniform random readings for `trials` trials,
+    its draws from an injected stream: (its settings read back, its log)."""
+    net = bn.random_network(jax.random.key(seed), n, 0.5)
+    c0 = np.random.default_rng(seed).choice(n - 2, 24, replace=False) if c0 is None else c0
+    path = tmp_path / f"log{seed}.csv"
+    src = export.lua_controller(net, c0, mode="adapt", log_path=str(path), **settings)
+    lua = LuaRobot(src, rand=Stream(seed))
+    lua.init()
+    lua.run(np.random.default_rng(seed).uniform(0, 0.3, (trials * settings["ticks"], 24)))
+    lua.g.destroy()
+    return export.controller_settings(src), export.read_log(path)
+
+
+@pytest.fixture(scope="module")
+def adapt_logs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("adapt_logs")
+    return {"paper": _adapt_log(tmp, dict(PAPER, ticks=20), 1),
+            "authors": _adapt_log(tmp, dict(AUTHORS, ticks=20, best_fitness=-math.inf), 2)}
+
+
+def test_check_decisions_passes_the_controller_s_own_log(adapt_logs):
+    for name, (st, log) in adapt_logs.items():
+        got = export.check_decisions(log, st)
+        events = log["event"].tolist()
+        assert got.ok and got.trials_checked == 12 and got.accepted == events.count("accept"), (name, got)
+        assert 0 < got.accepted < 12, (name, events)  # both branches are exercised
+        assert got.summary() == f"Trial ends: 12 decisions follow the controller's protocol ({got.accepted} accepted)."
+
+
+def _tampered(log, **cols):
+    out = {k: np.array(v, copy=True) for k, v in log.items()}
+    for k, fn in cols.items():
+        fn(out[k])
+    return out
+
+
+def _first(log, kind, after=0):
+    return next(j for j, e in enumerate(log["event"].tolist()) if e == kind and j >= after)
+
+
+def test_check_decisions_names_the_first_trial_that_breaks_the_protocol(adapt_logs):
+    st, log = adapt_logs["paper"]  # distinct_uncoupled, q 1..6, exclude_outputs, strict, no retest
+    j = _first(log, "reject", after=1)
+
+    def at(j, fn):
+        return lambda a: fn(a, j)
+
+    cases = [
+        (dict(trial_fitness=at(j, lambda a, j: a.__setitem__(j, np.nextafter(a[j], 1)))),
+         r"its logged fitness .* is not the mean of its 20 steps' f"),
+        (dict(event=at(j, lambda a, j: a.__setitem__(j, "accept"))), r"logged 'accept', but its fitness .* <= the best"),
+        (dict(best_fitness=at(j, lambda a, j: a.__setitem__(j, a[j] + 1))), r"logged best fitness .*, expected "),
+        (dict(q=at(j, lambda a, j: a.__setitem__(j, 7))), r"q = 7, outside q_min..q_max = 1..6"),
+    ]
+    for cols, message in cases:
+        got = export.check_decisions(_tampered(log, **cols), st)
+        assert not got.ok and got.first_bad_trial == j and got.trials_checked == j, (cols, got)
+        assert re.search(message, got.reason), got.reason
+    # the candidate after trial j: the best coupling with q sensors moved to uncoupled, allowed nodes
+    new = log["coupling"][j]
+    best = _best_before(log, st, j)
+    moved = np.flatnonzero(new != best)
+    unmoved = np.flatnonzero(new == best)
+    assert len(moved) == log["q"][j]
+    free = [v for v in range(st["n"] - 2) if v not in new]
+    cases = [
+        (lambda a: a[j].__setitem__(unmoved[0], free[0]), rf"q = {log['q'][j]}, but {len(moved) + 1} sensors differ"),
+        (lambda a: a[j].__setitem__(moved[0], new[unmoved[0]]), r"a moved sensor feeds a node another sensor feeds"),
+        (lambda a: a[j].__setitem__(moved[0], st["n"] - 1), r"not all allowed \(exclude_outputs"),
+        (lambda a: a[j].__setitem__(moved[0], st["n"]), r"holds nodes outside 0..39"),
+    ]
+    for fn, message in cases:
+        got = export.check_decisions(_tampered(log, coupling=fn), st)
+        assert not got.ok and got.first_bad_trial == j, got
+        assert re.search(message, got.reason), got.reason
+    # the same log checked under another protocol breaks it where that protocol differs
+    assert log["event"][0] == "accept"  # from best_fitness = -inf
+    got = export.check_decisions(log, dict(st, best_fitness=log["trial_fitness"][0]))
+    assert got.first_bad_trial == 0 and "logged 'accept', but its fitness" in got.reason, got
+    assert "<= the best so far" in got.reason and "(acceptance 'greater')" in got.reason
+    ge = export.check_decisions(log, dict(st, acceptance="greater_equal", best_fitness=log["trial_fitness"][0]))
+    assert ge.trials_checked >= 1 and (ge.ok or ge.first_bad_trial > 0)  # a tie accepts under greater_equal
+
+
+def _best_before(log, st, j):
+    """The best coupling after trial j's decision, rebuilt from the log (the candidate of
+    the last accepted trial up to j)."""
+    cand, best = np.asarray(st["coupling"]), np.asarray(st["best_coupling"])
+    for i in range(j + 1):
+        if log["event"][i] == "accept":
+            best = cand
+        cand = log["coupling"][i]
+    return best
+
+
+def test_check_decisions_with_retest_and_replacement(adapt_logs):
+    st, log = adapt_logs["authors"]  # with_replacement, q 1..6, all nodes, strict, retest
+    j = _first(log, "accept", after=1)
+    assert log["q"][j] == 0 and np.array_equal(log["coupling"][j], log["coupling"][j - 1])
+    got = export.check_decisions(_tampered(log, coupling=lambda a: a[j].__setitem__(0, (a[j][0] + 1) % 40)), st)
+    assert got.first_bad_trial == j and "an accept with retest goes on with the same coupling and q = 0" in got.reason
+    got = export.check_decisions(_tampered(log, q=lambda a: a.__setitem__(j, 2)), st)
+    assert got.first_bad_trial == j and "logged q = 2" in got.reason
+    r = _first(log, "reject", after=1)
+    best = _best_before(log, st, r)
+    moved = np.flatnonzero(log["coupling"][r] != best)
+    assert len(moved) <= log["q"][r]
+    more = [i for i in range(24) if i not in moved][: log["q"][r] + 1 - len(moved)]
+
+    def move_more(a):
+        for i in more:
+            a[r][i] = (best[i] + 1) % 40
+
+    got = export.check_decisions(_tampered(log, coupling=move_more), st)
+    assert got.first_bad_trial == r and f"q = {log['q'][r]}, but {log['q'][r] + 1} sensors differ" in got.reason
+
+
+def test_log_couplings_follow_the_log_and_refuse_a_log_of_another_export(adapt_logs):
+    st, log = adapt_logs["paper"]
+    c = export.log_couplings(log, st["coupling"], 12 * 20 + 1, n=40, trial_ticks=20)
+    np.testing.assert_array_equal(c, np.concatenate([st["coupling"][None], log["coupling"]]))
+    assert export.log_couplings(log, st["coupling"], 45, n=40, trial_ticks=20).shape == (3, 24)
+    with pytest.raises(ValueError, match=r"^L: trials of 20 steps; this export's are 30"):
+        export.log_couplings(log, st["coupling"], 45, n=40, trial_ticks=30, where="L")
+    bad = _tampered(log, event_step=lambda a: a.__setitem__(2, 61))
+    with pytest.raises(ValueError, match=r"trial end 2 is logged as trial 2 at step 61; a controller of 20-step "
+                                         r"trials ends trial 2 at step 60"):
+        export.log_couplings(bad, st["coupling"], 45, n=40, trial_ticks=20)
+    with pytest.raises(ValueError, match=r"12 trial ends, too few to replay 300 ticks"):
+        export.log_couplings(log, st["coupling"], 300, n=40, trial_ticks=20)
+    bad = _tampered(log, coupling=lambda a: a[1].__setitem__(5, 40))
+    with pytest.raises(ValueError, match=r"trial 1's end logs coupling\[5\] = 40, not a node of 0..39"):
+        export.log_couplings(bad, st["coupling"], 241, n=40, trial_ticks=20)
+
+
+class ArgosRNG:
+    """A stand-in for ARGoS's robot.random.uniform_int(lo, hi): an integer in [lo, hi],
+    where hi itself stands for the largest 32-bit draw (probability 2^-32 in ARGoS), given
+    here at every `edge`-th call without using up a draw."""
+
+    def __init__(self, seed, edge=4):
+        self.rng, self.edge, self.calls, self.edges = random.Random(seed), edge, 0, 0
+
+    def __call__(self, lo, hi):
+        self.calls += 1
+        if self.calls % self.edge == 0:
+            self.edges += 1
+            return float(hi)  # ARGoS pushes a Lua number (a float in 5.3)
+        return float(self.rng.randint(int(lo), int(hi) - 1))
+
+
+def test_argos_random_source_draws_from_robot_random(tmp_path):
+    """random = "argos": every draw is robot.random.uniform_int(lo, hi + 1), the rare hi + 1
+    drawn again, so the controller chooses what the protocol model chooses from the same
+    stream; without robot.random init() names it; a seed is refused; a math.random
+    controller's text has none of it."""
+    settings = dict(PAPER, ticks=20)
+    n = 40
+    net = bn.random_network(jax.random.key(5), n, 0.5)
+    c0 = np.random.default_rng(5).choice(n - 2, 24, replace=False)
+    src = export.lua_controller(net, c0, mode="adapt", random="argos", **settings)
+    assert 'random = "argos",' in src and "robot.random.uniform_int(lo, hi + 1)" in src
+    plain = export.lua_controller(net, c0, mode="adapt", **settings)
+    assert "random =" not in plain and "robot.random" not in plain and "argos_random" not in plain
+    readings = np.random.default_rng(5).uniform(0, 0.3, (8 * 20, 24))
+
+    def life(seed):
+        rng, path = ArgosRNG(seed), tmp_path / f"argos{seed}.csv"
+        lua = LuaRobot(src.replace("  log_path = nil,", f"  log_path = {export._lua_str(str(path))},"))
+        # a Lua function, as ARGoS's C function is (a Python callable is userdata in Lua)
+        lua.L.eval("function(f) robot.random = {uniform_int = function(a, b) return f(a, b) end} end")(rng)
+        lua.init()
+        lua.run(readings)
+        lua.g.destroy()
+        return rng, export.read_log(path)
+
+    rng, log = life(9)
+    assert rng.edges > 0  # some draws gave hi + 1 and were drawn again
+    draws = random.Random(9)
+    model = ProtocolModel(c0, dict(settings, best_fitness=-math.inf), n, [n - 1, n - 2],
+                          lambda lo, hi: draws.randint(lo, hi))
+    for j in range(8):  # the model decides on the controller's own trial fitness
+        kind, q = model.decide(float(log["trial_fitness"][j]))
+        assert (log["event"][j], log["q"][j]) == (kind, q)
+        np.testing.assert_array_equal(log["coupling"][j], model.candidate)
+    assert set(log["event"].tolist()) == {"accept", "reject"}
+    _, other = life(10)
+    assert not np.array_equal(other["coupling"], log["coupling"])  # another seed, other choices
+    with pytest.raises(LUA.LuaError, match=r"random = argos: robot.random.uniform_int is missing"):
+        LuaRobot(src).init()
+    with pytest.raises(ValueError, match=r"seed = 3 seeds math.random; with random = 'argos'"):
+        export.lua_controller(net, c0, mode="adapt", random="argos", seed=3, **settings)
+    with pytest.raises(ValueError, match=r"random = 'clock'; allowed: \['math', 'argos'\]"):
+        export.lua_controller(net, c0, mode="adapt", random="clock", **settings)

@@ -5,12 +5,13 @@ from the exported start (a stand-in for ARGoS), writes a log that import-log acc
 import dataclasses
 import json
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bnjax.rundir import RunDirError
-from cli_helpers import bnjax
+from cli_helpers import bnjax, check_export_script
 
 pytest.importorskip("lupa")
 
@@ -256,3 +257,75 @@ def test_a_robot_that_cannot_move_is_refused_naming_the_field(tmp_path):
                                          r"be exported"):
         export.export_run(tmp_path / "run", [0], tmp_path / "x")
     assert not (tmp_path / "x").exists()
+
+
+STORED_ADAPT = Path(__file__).resolve().parents[1] / "results" / "export" / "best_adapt" / "row372"
+
+
+def test_import_log_replays_an_adapting_life_with_the_couplings_it_chose(tmp_path):
+    """The stored `--mode adapt` export (authors protocol, 1200-tick trials), run for three
+    trials in closed loop by the stand-in for ARGoS: import-log replays bnjax trial by trial
+    with the couplings the log names and agrees on every tick, and the trial ends follow the
+    protocol. A replay that kept the exported coupling (what import-log did before) parts
+    from the log in the second trial, once the controller has moved sensors."""
+    from bnjax import export
+
+    info = check_export_script().stand_in(STORED_ADAPT, 3600, tmp_path)
+    assert info["mode"] == "adapt"
+    log_path = tmp_path / export.LOG_FILE
+    log = export.read_log(log_path)
+    assert log["event"].tolist() == ["reject", "reject", "reject"] and (log["q"] > 0).all()
+    cmp = export.import_log(STORED_ADAPT, log_path)
+    assert cmp.ok and cmp.ticks_compared == 3600 and cmp.decisions.trials_checked == 3, cmp.summary()
+    assert cmp.summary().endswith("Trial ends: 3 decisions follow the controller's protocol (0 accepted).")
+    fixed, _ = export.comparison_rollout(STORED_ADAPT, 3601)
+    old = export.compare(log, fixed)
+    assert not old.ok and 1200 <= old.first_divergent_tick < 3600, old.summary()
+    # a decision that breaks the protocol: named by the command, exit code 1
+    lines = log_path.read_text().splitlines()
+    head = [i for i, line in enumerate(lines) if not line.startswith("#")][0]
+    cols = lines[head].split(",")
+    row = lines[head + 2400].split(",")
+    assert row[cols.index("event")] == "reject"
+    row[cols.index("event")] = "accept"
+    lines[head + 2400] = ",".join(row)
+    (tmp_path / "bad.csv").write_text("\n".join(lines) + "\n")
+    r = bnjax("import-log", str(STORED_ADAPT), "--log", str(tmp_path / "bad.csv"))
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "identical sensor and wheel bits" in r.stdout
+    assert "Trial ends: trial 1 breaks the controller's protocol: logged 'accept', but its fitness" in r.stdout
+    # a fixed-mode log given for the adapt export is named
+    fixed_log = tmp_path / "fixed.csv"
+    fixed_log.write_text(log_path.read_text().replace("# mode=adapt ", "# mode=fixed ", 1))
+    with pytest.raises(ValueError, match=r"fixed.csv: a mode 'fixed' log, and this export is mode 'adapt'"):
+        export.import_log(STORED_ADAPT, fixed_log)
+
+
+def test_export_random_source_and_argos_seed_from_the_cli(run, tmp_path):
+    """--random argos writes a controller that draws from robot.random, --argos-seed the
+    experiment's random_seed; both are recorded, a re-export that changes them is refused,
+    and --random argos without --mode adapt is bad input named before any work."""
+    from bnjax import export
+
+    out = tmp_path / "a"
+    r = bnjax("export", str(run), "--replica", "0", "--out", str(out), "--mode", "adapt", "--random", "argos",
+              "--argos-seed", "7")
+    assert r.returncode == 0, r.stderr
+    d = out / "row0"
+    src = (d / export.CONTROLLER_FILE).read_text()
+    assert export.controller_settings(src)["random"] == "argos" and "robot.random.uniform_int(lo, hi + 1)" in src
+    exp = ET.parse(d / export.EXPERIMENT_FILE).getroot().find("framework/experiment")
+    assert exp.get("random_seed") == "7"
+    info = json.loads((d / export.EXPORT_INFO).read_text())
+    assert (info["random"], info["argos_seed"]) == ("argos", 7)
+    readme = (d / export.README_FILE).read_text()
+    assert "ARGoS's `robot.random`" in readme and "`random_seed` is 7" in readme
+    with pytest.raises(RunDirError, match=r"holds another export \(random = 'argos' there, 'math' now\)"):
+        export.export_run(run, [0], out, mode="adapt", argos_seed=7)
+    r = bnjax("export", str(run), "--replica", "0", "--out", str(tmp_path / "b"), "--random", "argos")
+    assert r.returncode == 2 and "random = 'argos': only mode 'adapt' draws random numbers" in r.stderr
+    assert not (tmp_path / "b").exists()
+    r = bnjax("export", str(run), "--replica", "0", "--out", str(tmp_path / "b"), "--argos-seed", "-1")
+    assert r.returncode == 2 and "argos_seed = -1: ARGoS's random_seed must be an integer in [0, 2^32)" in r.stderr
+    plain = export.export_run(run, [0], tmp_path / "c", mode="adapt")[0]
+    assert "Lua's `math.random`, as the authors' controller does" in (plain / export.README_FILE).read_text()

@@ -13,7 +13,7 @@ from bnjax import config as cfg
 from bnjax import grid, robot, rundir, swarm
 from bnjax import network as bn
 
-from cli_helpers import bnjax, kill_during, run_arrays
+from cli_helpers import bnjax, check_export_script, kill_during, run_arrays
 
 
 SWARM = """
@@ -412,14 +412,51 @@ def test_export_writes_the_whole_arena_and_import_log_compares_every_robot(swarm
     with pytest.raises(ValueError, match=r"no bn_log_0.csv, bn_log_1.csv, bn_log_2.csv: run the export in ARGoS"):
         export.import_log(d)
     # scripts/check_export.py does the stand-in's round trip for any export, arenas too
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location("check_export", Path(__file__).parents[1] / "scripts" / "check_export.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    line, ok = mod.check(d, 2 * ticks)
+    line, ok = check_export_script().check(d, 2 * ticks)
     assert ok and "3 robots of one arena" in line and "every robot: 120 ticks compared" in line, line
+
+
+def test_an_arena_that_goes_on_adapting_is_replayed_robot_by_robot(swarm_run, tmp_path):
+    """`--mode adapt` on a shared arena: every robot's controller adapts on its own, drawing
+    from its own robot.random (`--random argos`). Run in closed loop by the stand-in for
+    ARGoS for three trials, where each trial's arena rollout takes every robot's chosen
+    coupling, import-log replays the arena with the couplings each log names, agrees on
+    every tick of every robot, and checks each robot's trial ends; a decision broken in
+    robot 2's log is named for robot 2 alone."""
+    pytest.importorskip("lupa")
+    from bnjax import export
+
+    tmp, _ = swarm_run
+    r = bnjax("export", str(tmp / "full"), "--replica", "6", "--out", str(tmp_path / "x"), "--noise", "0",
+              "--mode", "adapt", "--random", "argos", "--argos-seed", "3")
+    assert r.returncode == 0, r.stderr
+    d = tmp_path / "x" / "arena5-7"
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    info = check_export_script().stand_in(d, 3 * 60, logs)
+    assert info["robots"] == 3 and info["random"] == "argos"
+    read = [export.read_log(logs / f"bn_log_{j}.csv") for j in range(3)]
+    assert all(len(lg["event"]) == 3 for lg in read)
+    moved = [int(np.sum(lg["coupling"][0] != np.asarray(info["couplings"][j]))) for j, lg in enumerate(read)]
+    assert sum(moved) > 0  # sensors moved after the first trial, so the later trials test the log's couplings
+    assert len({tuple(lg["coupling"][0]) for lg in read}) == 3  # each robot draws its own
+    cmp = export.import_log(d, logs)
+    assert cmp.ok and all(c.ticks_compared == 180 and c.decisions.trials_checked == 3 for c in cmp.robots), \
+        cmp.summary()
+    fixed, _ = export.comparison_rollout(d, 181)  # the exported couplings throughout: parts from the logs
+    assert not all(export.compare(lg, rec).ok for lg, rec in zip(read, fixed))
+    path = logs / "bn_log_2.csv"
+    lines = path.read_text().splitlines()
+    head = [i for i, line in enumerate(lines) if not line.startswith("#")][0]
+    cols = lines[head].split(",")
+    row = lines[head + 60].split(",")
+    row[cols.index("event")] = "reject" if row[cols.index("event")] == "accept" else "accept"
+    lines[head + 60] = ",".join(row)
+    path.write_text("\n".join(lines) + "\n")
+    cmp = export.import_log(d, logs)
+    assert [c.ok for c in cmp.robots] == [True, True, False]
+    assert cmp.robots[2].first_divergent_tick is None and cmp.robots[2].decisions.first_bad_trial == 0
+    assert "robot 2: 180 ticks compared" in cmp.summary() and "trial 0 breaks the controller's protocol" in cmp.summary()
 
 
 def test_an_arena_export_is_never_overwritten_by_another(swarm_run, tmp_path):
