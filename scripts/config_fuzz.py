@@ -39,7 +39,11 @@ For each config:
     bit (--no-resume-check skips it).
   * Then `bnjax report`, `bnjax analyse` and `bnjax export --replica 0` run on the
     finished directory (--post): each must exit 0, or 2 with its own message; exit 1 (a
-    traceback, or an analysis replay that misses the stored fitness) is a failure.
+    traceback, or an analysis replay that misses the stored fitness) is a failure. A
+    written export is exported again with `--mode adapt`, and both are run by
+    scripts/check_export.py's stand-in for ARGoS (the controllers in lupa, closed loop in
+    mode adapt) for up to three trials: every log must match bnjax tick for tick and,
+    adapting, follow its protocol.
 
 Failures are shrunk greedily (fields dropped, sweeps and sizes cut) while the same
 failure signature reproduces, and the summary prints each one's smallest config and the
@@ -642,7 +646,41 @@ def post_commands(out: Path, timeout: float) -> list[str]:
             continue
         if pr.returncode != 0:
             problems.append(f"bnjax {name}: exit code {pr.returncode}: {last}")
+        elif name == "export":
+            problems += export_check(out, timeout)
     return problems
+
+
+def export_check(out: Path, timeout: float) -> list[str]:
+    """The export of row 0 again with --mode adapt, then both run by the stand-in for
+    ARGoS (scripts/check_export.py) for up to three trials (at most 3000 ticks)."""
+    dirs = sorted(p.parent for p in (out / "export").glob("*/export.json"))
+    cmd = [PY, "-m", "bnjax.cli", "export", str(out), "--replica", "0", "--out", str(out / "export_adapt"),
+           "--mode", "adapt"]
+    try:
+        pr = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    except subprocess.TimeoutExpired:
+        return [f"bnjax export --mode adapt: no result within {timeout} s"]
+    last = (pr.stderr.strip().splitlines() or ["(no stderr)"])[-1]
+    if pr.returncode == 2 and last.startswith("bnjax export: error: "):
+        POST_REFUSALS.append(last + " (--mode adapt)")
+    elif pr.returncode != 0:
+        return [f"bnjax export --mode adapt: exit code {pr.returncode}: {last}"]
+    else:
+        dirs += sorted(p.parent for p in (out / "export_adapt").glob("*/export.json"))
+    if not dirs:
+        return []
+    info = json.loads((dirs[0] / "export.json").read_text())
+    trials = max(1, min(3, 3000 // int(info["ticks"])))
+    check = [PY, str(ROOT / "scripts" / "check_export.py"), *map(str, dirs), "--ticks", str(trials * int(info["ticks"]))]
+    try:
+        pr = subprocess.run(check, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    except subprocess.TimeoutExpired:
+        return [f"check_export: no result within {timeout} s"]
+    if pr.returncode != 0:
+        bad = [line for line in pr.stdout.splitlines() if "divergence" in line or "breaks" in line or "not an" in line]
+        return [f"check_export: exit code {pr.returncode}: {tail(chr(10).join(bad) or pr.stderr, 3)}"]
+    return []
 
 
 RESUME = True  # --no-resume-check turns it off
