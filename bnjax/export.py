@@ -72,6 +72,9 @@ Log format (CSV, one header block then one row per control step; `read_log` pars
   in mode fixed); q = sensors moved to make the next candidate (0: retest; empty in mode
   fixed); coupling = the coupling that feeds this step's overwrite onward (0-based node
   indices, space separated).
+- tables (mechanism functions only, after coupling): empty except on a trial's last step,
+  where it holds the truth tables the update uses from this step onward, as 0s and 1s:
+  node 1's 2^k entries (entry x1 + 2 x2 + ...), then node 2's, ...
 
 Random draws of mode "adapt", in this order, each `rand(lo, hi)` an integer uniform in
 [lo, hi] (`math.random(lo, hi)`, or the global `bnjax_random(lo, hi)` when set):
@@ -80,7 +83,9 @@ positions j and k of a sensor list that starts 1..24 (partial Fisher-Yates), sen
 list[j], node = the rand(1, m)-th of the m allowed nodes not coupled now, in increasing
 order; "with_replacement": for j = 1..q: sensor = rand(1, 24), node = the rand(1, m)-th
 of the m allowed nodes (all n unless `exclude_outputs`: then exactly the released
-controller's `math.random(1, N)`). Nothing is drawn after an accepted trial with retest.
+controller's `math.random(1, N)`); mechanism "functions": for j = 1..q: node =
+rand(1, n), entry = rand(1, 2^k), and that entry of the node's table flips. Nothing is
+drawn after an accepted trial with retest.
 """
 
 from __future__ import annotations
@@ -132,6 +137,8 @@ _PERTURBATIONS = ("distinct_uncoupled", "with_replacement")
 _ACCEPTANCES = ("greater", "greater_equal")
 #: Where a mode adapt controller draws from (`lua_controller(random=)`).
 RANDOM_SOURCES = ("math", "argos")
+#: What a mode adapt controller perturbs (`lua_controller(mechanism=)`; bnjax.mechanisms' names).
+MECHANISMS = ("inputs", "functions")
 _START_POSE = (-1.25, 0.0, -math.pi / 2)  # robot.START_POSE (not imported: keeps this module off the JAX stack)
 
 
@@ -430,20 +437,24 @@ def adapt_settings(protocol) -> dict:
     Duck-typed, so that it follows the protocol's shape: reads `ticks`, `retest`, the
     acceptance rule (`protocol.acceptance.rule`, or `protocol.acceptance` as a string) and
     the sensor-rewiring fields (`protocol.mechanism.perturbation / q_min / q_max /
-    exclude_outputs`, or the same names on the protocol itself).
+    exclude_outputs`, or the same names on the protocol itself); for a `Functions`
+    mechanism (truth-table flips), its q_min and q_max and mechanism = "functions".
     Raises:
       ValueError for what the Lua controller does not implement (a mechanism other than
-      sensor rewiring, annealed acceptance), naming the field.
+      sensor rewiring and table flips, annealed acceptance), naming the field.
     """
     mech = getattr(protocol, "mechanism", protocol)
-    missing = [f for f in ("perturbation", "q_min", "q_max", "exclude_outputs") if not hasattr(mech, f)]
-    if missing or type(mech).__name__ == "InputsOutputs":
-        raise ValueError(f"protocol.mechanism = {mech!r}: the Lua controller implements only sensor rewiring "
-                         "(the 'inputs' mechanism)")
     acc = getattr(protocol, "acceptance", "greater")
     rule = getattr(acc, "rule", acc)
     if rule not in _ACCEPTANCES:
         raise ValueError(f"protocol.acceptance = {rule!r}: the Lua controller implements {list(_ACCEPTANCES)}")
+    if type(mech).__name__ == "Functions":
+        return {"ticks": int(protocol.ticks), "mechanism": "functions", "q_min": int(mech.q_min),
+                "q_max": int(mech.q_max), "acceptance": rule, "retest": bool(protocol.retest)}
+    missing = [f for f in ("perturbation", "q_min", "q_max", "exclude_outputs") if not hasattr(mech, f)]
+    if missing or type(mech).__name__ == "InputsOutputs":
+        raise ValueError(f"protocol.mechanism = {mech!r}: the Lua controller implements sensor rewiring (the "
+                         "'inputs' mechanism) and truth-table flips ('functions') only")
     return {"ticks": int(protocol.ticks), "perturbation": mech.perturbation, "q_min": int(mech.q_min),
             "q_max": int(mech.q_max), "exclude_outputs": bool(mech.exclude_outputs), "acceptance": rule,
             "retest": bool(protocol.retest)}
@@ -455,7 +466,7 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
                    best_fitness: float = -math.inf, best_coupling=None, saturation: float = 1.0,
                    threshold: float = FOOTBOT.threshold, wheel_speed: float = FOOTBOT.wheel_speed,
                    log_path: str | None = None, log_poses: bool = False, seed: int | None = None,
-                   random: str = "math",
+                   random: str = "math", mechanism: str = "inputs",
                    check_angles: bool = True) -> str:
     """The Lua controller (ARGoS 3 `lua_controller`, Lua 5.1 to 5.4) of one robot.
 
@@ -495,6 +506,12 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         (`argos_experiment(random_seed=)`), so runs differ by their seed and repeat with
         it. A "math" controller's text is as it was before the option; "argos" adds
         `random = "argos"` to the data block and the draw and its check to the script.
+      mechanism: what mode adapt perturbs (`MECHANISMS`): "inputs" (sensor rewiring:
+        perturbation .. exclude_outputs above) or "functions" (`mechanisms.Functions`: the
+        coupling stays, and q ~ U{q_min..q_max} truth-table entries of the best tables are
+        flipped, each a uniform node then a uniform entry of its table; each trial end
+        logs the candidate's tables). An "inputs" controller's text is as it was before
+        the option.
       check_angles: init() checks that `robot.proximity[i].angle` is pi/24 + (i-1) pi/12
         (mod 2 pi), i.e. that ARGoS's sensor order is bnjax's.
     Returns:
@@ -532,7 +549,11 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         raise ValueError(f"acceptance = {acceptance!r}; allowed: {list(_ACCEPTANCES)}")
     if not (isinstance(q_min, (int, np.integer)) and isinstance(q_max, (int, np.integer)) and 0 <= q_min <= q_max):
         raise ValueError(f"q_min, q_max = {q_min!r}, {q_max!r}: need integers 0 <= q_min <= q_max")
-    if perturbation == "distinct_uncoupled" and q_max > NUM_SENSORS:
+    if mechanism not in MECHANISMS:
+        raise ValueError(f"mechanism = {mechanism!r}; allowed: {list(MECHANISMS)}")
+    if mechanism != "inputs" and mode != "adapt":
+        raise ValueError(f"mechanism = {mechanism!r}: only mode 'adapt' perturbs (mode {mode!r} is fixed)")
+    if mechanism == "inputs" and perturbation == "distinct_uncoupled" and q_max > NUM_SENSORS:
         raise ValueError(f"q_max = {q_max}: distinct_uncoupled moves at most {NUM_SENSORS} sensors")
     if math.isnan(float(best_fitness)):
         raise ValueError("best_fitness = nan: must be a number (-inf allowed)")
@@ -554,6 +575,8 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
     }
     if random != "math":  # a math.random controller keeps the text it had before the option
         fields["random"] = _lua_str(random)
+    if mechanism != "inputs":  # so does a sensor-rewiring one
+        fields["mechanism"] = _lua_str(mechanism)
     lines = ["BNJAX = {"]
     lines += [f"  {k} = {v}," for k, v in fields.items()]
     lines.append(f"  outputs = {_lua_list(outputs + 1)},  -- left, right wheel (1-based)")
@@ -565,7 +588,7 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         f"{2**j} x{j + 1}" if j else "x1" for j in range(k))
     lines.append(f"  tables = {_lua_rows(tables)},  -- entry {entry}")
     lines.append("}")
-    return _lua_template(k, random).replace("--@DATA@--", "\n".join(lines))
+    return _lua_template(k, random, mechanism).replace("--@DATA@--", "\n".join(lines))
 
 
 #: The k = 3 template's lines that `_lua_template` rewrites for another k (every exported
@@ -620,15 +643,65 @@ def _rewrite(t: str, lines: dict, subs: dict) -> str:
     return t
 
 
-def _lua_template(k: int, random: str = "math") -> str:
-    """The controller template for k inputs per node and the random source: the k = 3,
-    math.random one itself, or with `_K3_LINES` and `_ARGOS_RANDOM_LINES` rewritten (each
-    must be found, so a template edit cannot skip one)."""
+#: The template's lines that `_lua_template` rewrites for mechanism = "functions" (an
+#: "inputs" controller stays as it was): the coupling stays, and a perturbation flips q
+#: truth-table entries of the best tables (mechanisms.Functions; the released controller's
+#: change_mapping_flipF); each trial end logs the candidate's tables.
+_FUNCTIONS_LINES = {
+    "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).":
+        "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).\n"
+        "-- Mechanism functions: the coupling stays, and a perturbation flips truth-table entries.",
+    "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness":
+        "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness\n"
+        "local TT0, best_tt           -- mechanism functions: the exported tables and the best ones (flat, as TT)",
+    '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then':
+        '    check_choice("mechanism", B.mechanism, {"functions"})\n'
+        '    if B.mechanism ~= "functions" and B.perturbation == "distinct_uncoupled" and B.q_max > S then',
+    "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]":
+        "  TT0 = TT\n  OUT_L, OUT_R = B.outputs[1], B.outputs[2]",
+    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
+        "-- Flip q ~ U{q_min..q_max} truth-table entries of the flat tables t (in place): each a\n"
+        "-- uniform node, then a uniform entry of its table (two flips may cancel); returns q.\n"
+        "local function flip_tables(t)\n"
+        "  local q = rand_int(B.q_min, B.q_max)\n"
+        "  local W = #B.tables[1]\n"
+        "  for j = 1, q do\n"
+        "    local node = rand_int(1, N)\n"
+        "    local i = TB[node] + rand_int(1, W) - 1\n"
+        "    t[i] = 1 - t[i]\n"
+        "  end\n"
+        "  return q\n"
+        "end\n\n"
+        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
+    "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
+    "  if not (accept and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+        "  if accept then\n    best_tt = copy(TT)\n    best_f = tf\n  end\n  local q = 0\n"
+        "  if not (accept and B.retest) then\n    TT = copy(best_tt)\n    q = flip_tables(TT)\n  end",
+    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
+        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
+        "  bnjax_state.tables = TT",
+    '                      "coupling"}) do h[#h + 1] = c end':
+        '                      "coupling", "tables"}) do h[#h + 1] = c end',
+    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
+        '    put(table.concat(c, " "))\n    put(table.concat(TT))\n  else\n'
+        '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
+    "  cand, best = copy(B.coupling), copy(B.best_coupling)":
+        "  cand, best = copy(B.coupling), copy(B.best_coupling)\n  TT, best_tt = copy(TT0), copy(TT0)",
+}
+
+
+def _lua_template(k: int, random: str = "math", mechanism: str = "inputs") -> str:
+    """The controller template for k inputs per node, the random source and the
+    mechanism: the k = 3, math.random, inputs one itself, or with `_K3_LINES`,
+    `_ARGOS_RANDOM_LINES` and `_FUNCTIONS_LINES` rewritten (each must be found, so a
+    template edit cannot skip one)."""
     t = _LUA_TEMPLATE
     if k != 3:
         t = _rewrite(t, _K3_LINES, {"@K@": str(k), "@W@": str(2**k)})
     if random == "argos":
         t = _rewrite(t, _ARGOS_RANDOM_LINES, {})
+    if mechanism == "functions":
+        t = _rewrite(t, _FUNCTIONS_LINES, {})
     return t
 
 
@@ -1128,7 +1201,8 @@ def read_log(path) -> dict[str, np.ndarray]:
       scored the step, c_{s-1}); fitness float64[N]; command uint8[N, 2] (c_s);
     for the M trial ends: event_step int64[M]; event str[M]; trial int64[M];
       trial_fitness float64[M]; best_fitness float64[M] (nan in mode fixed); q int64[M]
-      (-1 in mode fixed); coupling int64[M, 24];
+      (-1 in mode fixed); coupling int64[M, 24]; with mechanism functions also tables
+      uint8[M, n 2^k] (the candidate's tables, node by node);
     and the header: version, mode, dual, n, trial_ticks, threshold, saturation,
       speed_cm_s, poses as 0-d arrays.
     Raises:
@@ -1209,6 +1283,13 @@ def read_log(path) -> dict[str, np.ndarray]:
             raise ValueError(f"{path}, line {ln}: coupling has {len(c)} entries, expected {NUM_SENSORS}")
         couplings.append(c)
     out["coupling"] = np.array(couplings, np.int64).reshape(len(ev), NUM_SENSORS)
+    if "tables" in col:  # mechanism functions: the candidate's truth tables, every node's entries in order
+        texts = [r[col["tables"]] for _, r in ev]
+        for (ln, _), t in zip(ev, texts):
+            if len(t) != len(texts[0]) or set(t) - {"0", "1"}:
+                raise ValueError(f"{path}, line {ln}: tables must be a string of 0s and 1s as long as every "
+                                 "trial end's")
+        out["tables"] = (np.frombuffer("".join(texts).encode(), np.uint8) - ord("0")).reshape(len(ev), -1)
     missing = [k for k in ("n", "trial_ticks", "threshold", "saturation", "speed_cm_s") if k not in meta]
     if missing:
         raise ValueError(f"{path}, line 2: the settings lack {', '.join(missing)}")
@@ -1355,7 +1436,8 @@ def controller_settings(source: str) -> dict:
     `key = value,` per line), read back from its Lua text: {"n", "k", "mode", "dual",
     "threshold", "saturation", "speed" (cm/s), "trial_ticks", "seed", "perturbation",
     "q_min", "q_max", "exclude_outputs", "acceptance", "retest", "best_fitness" (-inf
-    allowed), "random" ("math" when the block does not name it), ...: Python values;
+    allowed), "random" ("math" when the block does not name it), "mechanism" ("inputs"
+    when it does not), ...: Python values;
     "outputs", "coupling", "best_coupling": 0-based int64 arrays; "nodes0": int64[n]}.
     The network's inputs and tables are not read.
     Raises ValueError when the text holds no bnjax data block."""
@@ -1400,6 +1482,7 @@ def controller_settings(source: str) -> dict:
         else:
             out[key] = int(value) if value.lstrip("-").isdigit() else float(value)
     out.setdefault("random", "math")  # written only when it is not math.random
+    out.setdefault("mechanism", "inputs")  # written only when it is not sensor rewiring
     return out
 
 
@@ -1428,6 +1511,24 @@ def log_couplings(log: dict, coupling0, steps: int, *, n: int, trial_ticks: int,
         j, i = bad[0]
         raise ValueError(f"{where}: trial {j - 1}'s end logs coupling[{i}] = {c[j, i]}, not a node of 0..{n - 1}")
     return c
+
+
+def log_tables(log: dict, tables0, steps: int, *, trial_ticks: int, where: str = "the log") -> np.ndarray:
+    """The truth tables in force in each trial of a mode adapt log of mechanism
+    "functions", as `log_couplings` gives the couplings: trial 0 has the exported
+    `tables0` (0/1 [n, 2^k]); trial j >= 1 the tables logged at trial j-1's end.
+    Returns uint8[ceil(steps / T), n, 2^k]. Raises ValueError (naming `where`) for a log
+    without tables, or tables of another size."""
+    t0 = np.asarray(tables0, np.uint8)
+    if "tables" not in log:
+        raise ValueError(f"{where}: no tables column; the controller is mechanism 'functions', whose trial ends log "
+                         "the tables (a log of another controller?)")
+    trials = -(-int(steps) // int(trial_ticks))
+    got = np.asarray(log["tables"])[:trials - 1]
+    if got.shape[1:] != (t0.size,):
+        raise ValueError(f"{where}: trial ends log {got.shape[1]} table entries; this network has {t0.size} "
+                         f"({t0.shape[0]} nodes x {t0.shape[1]})")
+    return np.concatenate([t0[None], got.reshape(-1, *t0.shape)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1468,8 +1569,13 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
         otherwise q_min <= q <= q_max and the candidate is the best coupling with sensors
         moved to allowed nodes (every node, or all but the two outputs with
         exclude_outputs): "distinct_uncoupled" moves exactly q sensors, each to a node no
-        other sensor of the candidate feeds; "with_replacement" moves at most q.
-    Which sensors and nodes were drawn is not checked (ARGoS's random draws are its own)."""
+        other sensor of the candidate feeds; "with_replacement" moves at most q;
+      - mechanism "functions" (`settings["tables"]`: the exported 0/1 tables [n, 2^k],
+        which `import_log` adds): the coupling stays, and the candidate's tables are the
+        best tables with q flips, so at most q entries differ and their number has q's
+        parity (two flips of one entry cancel); after an accept with retest, the same.
+    Which sensors, nodes and entries were drawn is not checked (ARGoS's random draws are
+    its own)."""
     if settings.get("mode") != "adapt":
         raise ValueError(f"check_decisions: the controller is mode {settings.get('mode')!r}, not 'adapt'")
     T = int(settings["trial_ticks"])
@@ -1480,6 +1586,11 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
     greater = settings["acceptance"] == "greater"
     best_f, best = float(settings["best_fitness"]), np.asarray(settings["best_coupling"])
     cand = np.asarray(settings["coupling"])
+    functions = settings.get("mechanism", "inputs") == "functions"
+    if functions:
+        best_t = cand_t = np.asarray(settings["tables"], np.uint8)
+        if "tables" not in log:
+            raise ValueError("check_decisions: a mechanism 'functions' log has a tables column; this one has none")
     accepted = 0
 
     def bad(reason: str) -> DecisionCheck:
@@ -1502,9 +1613,28 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
         if accept:
             best, best_f = cand, tf
             accepted += 1
+            if functions:
+                best_t = cand_t
         if float(log["best_fitness"][j]) != best_f:
             return bad(f"logged best fitness {float(log['best_fitness'][j])!r}, expected {best_f!r}")
         new, q = np.asarray(log["coupling"][j]), int(log["q"][j])
+        if functions:
+            new_t = np.asarray(log["tables"][j], np.uint8).reshape(best_t.shape)
+            if not np.array_equal(new, cand):
+                return bad(f"mechanism 'functions' keeps the coupling, and {int(np.sum(new != cand))} sensors moved")
+            if accept and settings["retest"]:
+                if q != 0 or not np.array_equal(new_t, cand_t):
+                    return bad(f"an accept with retest goes on with the same tables and q = 0; logged q = {q} and "
+                               f"{int(np.sum(new_t != cand_t))} entries changed")
+            else:
+                flipped = int(np.sum(new_t != best_t))
+                if not settings["q_min"] <= q <= settings["q_max"]:
+                    return bad(f"q = {q}, outside q_min..q_max = {settings['q_min']}..{settings['q_max']}")
+                if flipped > q or (q - flipped) % 2:
+                    return bad(f"q = {q} flips, but {flipped} table entries differ from the best tables (at most q, "
+                               "with q's parity)")
+            cand_t = new_t
+            continue
         if ((new < 0) | (new >= allowed.size)).any():
             return bad(f"its coupling {new.tolist()} holds nodes outside 0..{allowed.size - 1}")
         if accept and settings["retest"]:
@@ -1910,15 +2040,26 @@ class ExportReplay:
             speed = FOOTBOT.wheel_speed if np.float32(own) == np.float32(FOOTBOT.wheel_speed) else own
         return cls(params, st, footbot_at(speed), info, False)
 
-    def run(self, ticks: int, coupling=None) -> list:
+    def run(self, ticks: int, coupling=None, tables=None) -> list:
         """`ticks` more ticks with `coupling` (None: the one in force; int[24], or int[M, 24]
-        for an arena), which then stays in force: one `robot.Tick` of NumPy [ticks] arrays per
-        robot."""
+        for an arena) and truth `tables` (None: those in force; 0/1 [n, 2^k] as the
+        controller holds them, or [M, n, 2^k]), which then stay in force: one `robot.Tick`
+        of NumPy [ticks] arrays per robot."""
         import jax
         import jax.numpy as jnp
 
         from bnjax import robot, swarm
+        from bnjax.network import pack_tables
 
+        if tables is not None:
+            net = self.params.network
+            t = np.asarray(tables)
+            k = int(np.asarray(net.inputs).shape[-1])
+            want = ((self.robots,) if self.arena else ()) + (int(np.asarray(net.inputs).shape[-2]), 2**k)
+            if t.shape != want or not np.isin(t, (0, 1)).all():
+                raise ValueError(f"tables of shape {t.shape}: this export's replay takes 0/1 entries of shape {want}")
+            packed = jnp.asarray(pack_tables(t.astype(bool)).astype(np.asarray(net.tables).dtype))
+            self.params = dataclasses.replace(self.params, network=dataclasses.replace(net, tables=packed))
         if coupling is not None:
             c = np.asarray(coupling)
             want = (self.robots, NUM_SENSORS) if self.arena else (NUM_SENSORS,)
@@ -2046,7 +2187,19 @@ def _compare_logs(d: Path, logs: list, controllers: list[str], wheres: list[str]
     per = [log_couplings(lg, st["coupling"], steps, n=n, trial_ticks=T, where=w)
            for lg, st, w in zip(logs, settings, wheres)]
     couplings = np.stack(per, axis=1) if rp.arena else per[0]
-    parts = [rp.run(min(T, steps - t), couplings[t // T]) for t in range(0, steps, T)]
+    tables = None
+    if any(st["mechanism"] == "functions" for st in settings):  # the tables each trial ran with, too
+        from bnjax.network import unpack_tables
+
+        net = rp.params.network
+        k = int(np.asarray(net.inputs).shape[-1])
+        own_t = unpack_tables(np.asarray(net.tables), k).astype(np.uint8).reshape(rp.robots, n, 2**k)
+        settings = [dict(st, tables=own_t[j]) for j, st in enumerate(settings)]
+        per_t = [log_tables(lg, own_t[j], steps, trial_ticks=T, where=w)
+                 for j, (lg, w) in enumerate(zip(logs, wheres))]
+        tables = np.stack(per_t, axis=1) if rp.arena else per_t[0]
+    parts = [rp.run(min(T, steps - t), couplings[t // T], None if tables is None else tables[t // T])
+             for t in range(0, steps, T)]
     recs = [_record_concat([p[j] for p in parts]) for j in range(rp.robots)]
     return [dataclasses.replace(compare(lg, r), decisions=check_decisions(lg, st))
             for lg, r, st in zip(logs, recs, settings)]

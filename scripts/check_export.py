@@ -31,14 +31,19 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
-def stand_in(d: Path, ticks: int, log_dir: Path) -> dict:
+def stand_in(d: Path, ticks: int, log_dir: Path, seed: int = 0) -> dict:
     """Run the export `d` for `ticks` ticks with the stand-in for ARGoS: every controller
     of it in its own Lua state (lupa), fed its robot's readings and poses of bnjax's replay
     (`export.ExportReplay`), writing its log into `log_dir` under its own name. Mode adapt
-    runs in closed loop, a trial at a time: each trial is rolled out with the couplings the
-    controllers chose at the previous trial's end. A `--random argos` controller's
-    robot.random.uniform_int(lo, hi) is Python's random.Random("<argos_seed>/<robot>")
-    giving lo .. hi - 1, not ARGoS's generator. Returns export.json's record."""
+    runs in closed loop, a trial at a time: each trial is rolled out with the couplings (and,
+    mechanism functions, the truth tables) the controllers chose at the previous trial's end.
+    The draws are the stand-in's own, fixed by `seed`: a math.random controller's Lua state
+    gets math.randomseed(seed + robot) before init() (under Lua 5.3 that seeds the C
+    library's one generator, which the robots then share, as in ARGoS; unseeded it would
+    go on from wherever earlier Lua in this process left it), and a `--random argos`
+    controller's robot.random.uniform_int(lo, hi) is Python's
+    random.Random("<seed>/<argos_seed>/<robot>") giving lo .. hi - 1, not ARGoS's
+    generator. Returns export.json's record."""
     from test_export import LuaRobot
 
     from bnjax import export
@@ -50,20 +55,33 @@ def stand_in(d: Path, ticks: int, log_dir: Path) -> dict:
     names = ([(export.robot_file(export.CONTROLLER_FILE, j), export.robot_file(export.LOG_FILE, j))
               for j in range(info["robots"])] if arena else [(export.CONTROLLER_FILE, export.LOG_FILE)])
     luas = []
+    functions = False
     for j, (ctrl, logname) in enumerate(names):
         src = (d / ctrl).read_text().replace(f'"{logname}"', json.dumps(str(Path(log_dir) / logname)))
         lua = LuaRobot(src, positioning="quaternion")
-        if export.controller_settings(src)["random"] == "argos":  # robot.random: a Lua function, as ARGoS's
-            rng = random.Random(f"{info.get('argos_seed')}/{j}")
+        settings = export.controller_settings(src)
+        functions = settings["mechanism"] == "functions"
+        if settings["random"] == "argos":  # robot.random: a Lua function, as ARGoS's
+            rng = random.Random(f"{seed}/{info.get('argos_seed')}/{j}")
             lua.L.eval("function(f) robot.random = {uniform_int = function(a, b) return f(a, b) end} end")(
                 lambda lo, hi, rng=rng: rng.randint(int(lo), int(hi) - 1))
+        else:
+            lua.L.execute(f"math.randomseed({int(seed) + j})")
         lua.init()
         luas.append(lua)
+    n, width = int(info["n"]), 2 ** int(np.asarray(rp.params.network.inputs).shape[-1])
+
+    def tables(lua):  # the controller's truth tables now (flat, 1-based in Lua)
+        tt = lua.g.bnjax_state.tables
+        return np.array([tt[i] for i in range(1, n * width + 1)], np.uint8).reshape(n, width)
+
     for t in range(0, ticks, span):
-        coupling = None
+        coupling = table = None
         if adapt:
             coupling = np.stack([lua.coupling() for lua in luas]) if arena else luas[0].coupling()
-        for lua, rec in zip(luas, rp.run(min(span, ticks - t), coupling)):
+        if functions:
+            table = np.stack([tables(lua) for lua in luas]) if arena else tables(luas[0])
+        for lua, rec in zip(luas, rp.run(min(span, ticks - t), coupling, table)):
             lua.run(rec.readings, poses=np.concatenate([rec.pos, rec.heading[:, None]], axis=1))
     for lua in luas:
         lua.g.destroy()  # closes the log

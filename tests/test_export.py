@@ -552,8 +552,17 @@ def test_adapt_settings_from_a_protocol():
     with pytest.raises(ValueError, match="acceptance = 'anneal'"):
         export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=mech,
                                                     acceptance=types.SimpleNamespace(rule="anneal")))
-    with pytest.raises(ValueError, match="only sensor rewiring"):
+    with pytest.raises(ValueError, match=r"implements sensor rewiring \(the 'inputs' mechanism\) and truth-table "
+                                         r"flips \('functions'\) only"):
         export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=types.SimpleNamespace(q_min=1)))
+    from bnjax.mechanisms import Functions, Structure
+
+    got = export.adapt_settings(types.SimpleNamespace(ticks=50, retest=True, mechanism=Functions(q_min=2, q_max=9),
+                                                      acceptance="greater_equal"))
+    assert got == {"ticks": 50, "mechanism": "functions", "q_min": 2, "q_max": 9, "acceptance": "greater_equal",
+                   "retest": True}
+    with pytest.raises(ValueError, match=r"protocol.mechanism = Structure\(q_min=1, q_max=6, self_loops=False\)"):
+        export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=Structure(), acceptance="greater"))
 
 
 # ----------------------------------------------------------------------------- .argos
@@ -1019,3 +1028,116 @@ def test_argos_random_source_draws_from_robot_random(tmp_path):
         export.lua_controller(net, c0, mode="adapt", random="argos", seed=3, **settings)
     with pytest.raises(ValueError, match=r"random = 'clock'; allowed: \['math', 'argos'\]"):
         export.lua_controller(net, c0, mode="adapt", random="clock", **settings)
+
+
+# ----------------------------------------------------------------------------- mechanism functions
+class FlipModel:
+    """Mechanism functions in plain Python (mechanisms.Functions' rule, the draws in the
+    order bnjax.export documents): the candidate's 0/1 tables [n, 2^k]."""
+
+    def __init__(self, tables, settings, rand):
+        self.p, self.rand = types.SimpleNamespace(**settings), rand
+        self.candidate = np.array(tables, np.uint8)
+        self.best, self.best_f = self.candidate.copy(), float(self.p.best_fitness)
+
+    def decide(self, f):
+        accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
+        if accept:
+            self.best, self.best_f = self.candidate.copy(), f
+        q = 0
+        if not (accept and self.p.retest):
+            self.candidate = self.best.copy()
+            q = self.rand(self.p.q_min, self.p.q_max)
+            n, w = self.candidate.shape
+            for _ in range(q):
+                node = self.rand(1, n) - 1
+                self.candidate[node, self.rand(1, w) - 1] ^= 1
+        return ("accept" if accept else "reject"), q
+
+
+FUNCTIONS_CASES = {  # k, settings
+    "k3": (3, dict(ticks=100, mechanism="functions", q_min=1, q_max=6, acceptance="greater", retest=False,
+                   best_fitness=-math.inf)),
+    "k2_retest": (2, dict(ticks=100, mechanism="functions", q_min=2, q_max=30, acceptance="greater",
+                             retest=True, best_fitness=0.0)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FUNCTIONS_CASES))
+def test_functions_mode_matches_a_flip_model(name, tmp_path):
+    """Mechanism functions: ten trials, each rolled out by bnjax with the tables the model
+    chose; the controller, drawing from the same stream, flips the same entries (its
+    tables equal the model's after every trial end, and its log holds them), keeps its
+    coupling, and sends bnjax's commands tick for tick; `check_decisions` passes its log
+    and names a table or coupling that breaks the rule."""
+    from bnjax.network import pack_tables
+
+    k, settings = FUNCTIONS_CASES[name]
+    trials, n, T = 10, 100, settings["ticks"]
+    net = bn.random_network(jax.random.key(9), n, 0.79, k=k)
+    c0 = np.random.default_rng(1).choice(n - 2, 24, replace=False)
+    t0 = net.truth_tables().astype(np.uint8)
+    log_path = tmp_path / "functions.csv"
+    src = export.lua_controller(net, c0, mode="adapt", log_path=str(log_path), **settings)
+    assert 'mechanism = "functions",' in src and "flip_tables" in src
+    assert "flip_tables" not in export.lua_controller(net, c0, mode="adapt", **dict(PAPER, ticks=T))
+    draws = Stream(77)
+    model = FlipModel(t0, settings, Stream(77))
+    lua = LuaRobot(src, rand=draws)
+    lua.init()
+    state = robot.init_state(jax.random.key(4), n)
+    records, events = [], []
+    for _ in range(trials):
+        tables = jnp.asarray(pack_tables(model.candidate.astype(bool)).astype(np.asarray(net.tables).dtype))
+        params = robot.make_params(dataclasses.replace(net, tables=tables), ARENA, c0, noise=0.01)
+        state, _, rec = robot.rollout(params, state, T, record=True)
+        rec = jax.tree.map(np.asarray, rec)
+        records.append(rec)
+        lua.run(rec.readings)
+        f = _trial_fitness(rec.readings, rec.wheels, 1.0)
+        kind, q = model.decide(f)
+        events.append((kind, q, model.candidate.copy()))
+        got = lua.g.bnjax_state.tables
+        np.testing.assert_array_equal(np.array([got[i] for i in range(1, n * 2**k + 1)]).reshape(n, 2**k),
+                                      model.candidate)
+        np.testing.assert_array_equal(lua.coupling(), c0)
+    lua.g.destroy()
+    assert draws.calls == model.rand.calls > 0
+    wheels = np.concatenate([r.wheels for r in records])
+    np.testing.assert_array_equal(_command_bits(lua.velocities())[:-1], wheels[1:])
+    log = export.read_log(log_path)
+    assert log["event"].tolist() == [e[0] for e in events] and {"accept", "reject"} <= set(log["event"].tolist())
+    np.testing.assert_array_equal(log["q"], [e[1] for e in events])
+    np.testing.assert_array_equal(log["tables"], np.stack([e[2].ravel() for e in events]))
+    assert export.compare(log, records).ok
+    st = dict(export.controller_settings(src), tables=t0)
+    dec = export.check_decisions(log, st)
+    assert dec.ok and dec.trials_checked == trials, dec
+    np.testing.assert_array_equal(export.log_tables(log, t0, trials * T + 1, trial_ticks=T),
+                                  np.concatenate([t0[None], log["tables"].reshape(trials, n, 2**k)]))
+    # broken trial ends: named
+    j = next(i for i, e in enumerate(events) if e[0] == "reject" and e[1] > 0)
+    one_more = np.array(log["tables"], copy=True)
+    one_more[j, np.flatnonzero(events[j][2].ravel() == _best_of(events, t0, j).ravel())[0]] ^= 1
+    got = export.check_decisions(dict(log, tables=one_more), st)
+    assert got.first_bad_trial == j and f"q = {events[j][1]} flips, but" in got.reason, got
+    moved = np.array(log["coupling"], copy=True)
+    moved[j, 0] = (moved[j, 0] + 1) % n
+    got = export.check_decisions(dict(log, coupling=moved), st)
+    assert got.first_bad_trial == j and "mechanism 'functions' keeps the coupling" in got.reason
+    if settings["retest"]:
+        a = next(i for i, e in enumerate(events) if e[0] == "accept")
+        changed = np.array(log["tables"], copy=True)
+        changed[a, 0] ^= 1
+        got = export.check_decisions(dict(log, tables=changed), st)
+        assert got.first_bad_trial == a and "an accept with retest goes on with the same tables" in got.reason
+
+
+def _best_of(events, t0, j):
+    """The best tables after trial j's decision: the candidate of the last accept up to j."""
+    cand, best = t0, t0
+    for kind, _, new in events[:j + 1]:
+        if kind == "accept":
+            best = cand
+        cand = new
+    return best

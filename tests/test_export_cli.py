@@ -329,3 +329,69 @@ def test_export_random_source_and_argos_seed_from_the_cli(run, tmp_path):
     assert r.returncode == 2 and "argos_seed = -1: ARGoS's random_seed must be an integer in [0, 2^32)" in r.stderr
     plain = export.export_run(run, [0], tmp_path / "c", mode="adapt")[0]
     assert "Lua's `math.random`, as the authors' controller does" in (plain / export.README_FILE).read_text()
+
+
+FUNCTIONS_CONFIG = """
+[experiment]
+name = "functions-export"
+preset = "authors"
+seed = 3
+replicas = 3
+
+[network]
+n = 100
+bias = 0.79
+
+[mechanism]
+name = "functions"
+
+[protocol]
+trials = 3
+ticks = 400
+"""
+
+
+def test_a_run_that_flips_truth_tables_exports_and_replays_in_closed_loop(tmp_path):
+    """A `mechanism.name = "functions"` run (the authors' table flips) exports with --mode
+    adapt: its controller flips truth-table entries and logs the tables at each trial end.
+    Run in closed loop by the stand-in for ARGoS, import-log replays bnjax with the tables
+    and couplings the log names and agrees tick for tick, and the trial ends follow the
+    protocol; a replay that kept the exported tables parts from the log (at tick 800 here:
+    with the stand-in's draws of seed 2, trial 2 is the first whose flips change the
+    robot's course), and a table entry changed in the log is found."""
+    from bnjax import export
+
+    c = tmp_path / "f.toml"
+    c.write_text(FUNCTIONS_CONFIG)
+    r = bnjax("run", str(c), "--out", str(tmp_path / "run"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    r = bnjax("export", str(tmp_path / "run"), "--replica", "2", "--out", str(tmp_path / "x"), "--mode", "adapt",
+              "--noise", "0")
+    assert r.returncode == 0, r.stderr
+    d = tmp_path / "x" / "row2"
+    st = export.controller_settings((d / export.CONTROLLER_FILE).read_text())
+    assert (st["mechanism"], st["q_min"], st["q_max"], st["retest"]) == ("functions", 1, 6, True)
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    check_export_script().stand_in(d, 1600, logs, seed=2)
+    log = export.read_log(logs / export.LOG_FILE)
+    assert log["tables"].shape == (4, 800) and (log["q"][1:] > 0).all()
+    cmp = export.import_log(d, logs / export.LOG_FILE)
+    assert cmp.ok and cmp.ticks_compared == 1600 and cmp.decisions.trials_checked == 4, cmp.summary()
+    rp = export.ExportReplay.of(d)
+    couplings = export.log_couplings(log, np.asarray(rp.params.coupling), 1601, n=100, trial_ticks=400)
+    stale = [rp.run(min(400, 1601 - t), couplings[t // 400])[0] for t in range(0, 1601, 400)]
+    old = export.compare(log, stale)
+    assert not old.ok and old.first_divergent_tick == 800, old.summary()
+    lines = (logs / export.LOG_FILE).read_text().splitlines()
+    head = [i for i, line in enumerate(lines) if not line.startswith("#")][0]
+    col = lines[head].split(",").index("tables")
+    row = lines[head + 400].split(",")
+    row[col] = ("1" if row[col][0] == "0" else "0") + row[col][1:]
+    lines[head + 400] = ",".join(row)
+    (tmp_path / "bad.csv").write_text("\n".join(lines) + "\n")
+    bad = export.import_log(d, tmp_path / "bad.csv")
+    assert log["event"][0] == "accept"  # with retest: the same tables go on, and one changed entry breaks that
+    assert not bad.ok and bad.decisions.first_bad_trial == 0
+    assert "an accept with retest goes on with the same tables and q = 0; logged q = 0 and 1 entries changed" in \
+        bad.summary()

@@ -459,6 +459,39 @@ def test_an_arena_that_goes_on_adapting_is_replayed_robot_by_robot(swarm_run, tm
     assert "robot 2: 180 ticks compared" in cmp.summary() and "trial 0 breaks the controller's protocol" in cmp.summary()
 
 
+def test_an_arena_that_flips_truth_tables_is_replayed_with_each_robot_s_tables(tmp_path):
+    """Mechanism functions in a shared arena, exported with --mode adapt: in closed loop
+    every robot's trial ends follow the protocol and import-log agrees on every tick of
+    every robot, replaying each trial with each robot's logged tables; the same replay
+    with robots 0 and 1's tables swapped parts from the logs (the tables reach their own
+    robot)."""
+    pytest.importorskip("lupa")
+    from bnjax import export
+
+    c = tmp_path / "f.toml"
+    c.write_text(SWARM.format(network="own").replace("count = [1, 3]", "count = 3").replace("replicas = 2", "replicas = 1")
+                 .replace("trials = 8", "trials = 5").replace("[protocol]", '[mechanism]\nname = "functions"\n\n[protocol]'))
+    r = bnjax("run", str(c), "--out", str(tmp_path / "run"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    r = bnjax("export", str(tmp_path / "run"), "--replica", "0", "--out", str(tmp_path / "x"), "--mode", "adapt",
+              "--noise", "0")
+    assert r.returncode == 0, r.stderr
+    d = tmp_path / "x" / "arena0-2"
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    check_export_script().stand_in(d, 300, logs)
+    cmp = export.import_log(d, logs)
+    assert cmp.ok and all(c.decisions.trials_checked == 5 for c in cmp.robots), cmp.summary()
+    read = [export.read_log(logs / f"bn_log_{j}.csv") for j in range(3)]
+    assert all(lg["tables"].shape == (5, 40 * 8) for lg in read)
+    rp = export.ExportReplay.of(d)
+    from bnjax.network import unpack_tables
+
+    own = unpack_tables(np.asarray(rp.params.network.tables), 3).astype(np.uint8)  # [3, 40, 8]
+    recs = rp.run(300, tables=own[[1, 0, 2]])
+    assert [export.compare(lg, rec).ok for lg, rec in zip(read, recs)][:2] == [False, False]
+
+
 def test_an_arena_export_is_never_overwritten_by_another(swarm_run, tmp_path):
     from bnjax import export
     from bnjax.rundir import RunDirError
