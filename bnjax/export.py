@@ -2097,15 +2097,16 @@ def comparison_rollout(export_dir, steps: int, couplings=None):
         couplings = np.asarray(couplings)
         if len(couplings) * T < steps:
             raise ValueError(f"{len(couplings)} trials' couplings of {T} ticks cannot cover {steps} ticks")
-        parts = [rp.run(min(T, steps - t), couplings[t // T]) for t in range(0, steps, T)]
-        recs = [_record_concat([p[j] for p in parts]) for j in range(rp.robots)]
+        parts = [rp.run(T, c) for c in couplings[:-(-steps // T)]]  # whole trials: one compiled rollout
+        recs = [_record_concat([p[j] for p in parts], steps) for j in range(rp.robots)]
     return (recs if rp.arena else recs[0]), rp.info
 
 
-def _record_concat(records):
+def _record_concat(records, ticks: int | None = None):
+    """`robot.Tick` records one after the other, the first `ticks` ticks (None: all)."""
     from bnjax import robot
 
-    return robot.Tick(*[np.concatenate(x) for x in zip(*records)])
+    return robot.Tick(*[np.concatenate(x)[:ticks] for x in zip(*records)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -2198,8 +2199,8 @@ def _compare_logs(d: Path, logs: list, controllers: list[str], wheres: list[str]
         per_t = [log_tables(lg, own_t[j], steps, trial_ticks=T, where=w)
                  for j, (lg, w) in enumerate(zip(logs, wheres))]
         tables = np.stack(per_t, axis=1) if rp.arena else per_t[0]
-    parts = [rp.run(min(T, steps - t), couplings[t // T], None if tables is None else tables[t // T])
-             for t in range(0, steps, T)]
+    # whole trials (one compiled T-tick rollout; the comparison stops where the log does)
+    parts = [rp.run(T, couplings[j], None if tables is None else tables[j]) for j in range(len(couplings))]
     recs = [_record_concat([p[j] for p in parts]) for j in range(rp.robots)]
     return [dataclasses.replace(compare(lg, r), decisions=check_decisions(lg, st))
             for lg, r, st in zip(logs, recs, settings)]

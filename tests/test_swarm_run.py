@@ -468,15 +468,16 @@ def test_an_arena_that_flips_truth_tables_is_replayed_with_each_robot_s_tables(t
     pytest.importorskip("lupa")
     from bnjax import export
 
-    c = tmp_path / "f.toml"
-    c.write_text(SWARM.format(network="own").replace("count = [1, 3]", "count = 3").replace("replicas = 2", "replicas = 1")
-                 .replace("trials = 8", "trials = 5").replace("[protocol]", '[mechanism]\nname = "functions"\n\n[protocol]'))
-    r = bnjax("run", str(c), "--out", str(tmp_path / "run"), "--no-progress")
-    assert r.returncode == 0, r.stderr
-    r = bnjax("export", str(tmp_path / "run"), "--replica", "0", "--out", str(tmp_path / "x"), "--mode", "adapt",
-              "--noise", "0")
-    assert r.returncode == 0, r.stderr
-    d = tmp_path / "x" / "arena0-2"
+    import tomllib
+
+    from cli_helpers import finished_run
+
+    config = tomllib.loads(SWARM.format(network="own"))  # in-process (the CLI's run and export are tested above)
+    config["robot"]["count"], config["experiment"]["replicas"], config["protocol"]["trials"] = 3, 1, 5
+    config["mechanism"] = {"name": "functions"}
+    finished_run(config, tmp_path / "run")
+    d, = export.export_run(tmp_path / "run", [0], tmp_path / "x", mode="adapt", noise=0.0)
+    assert d.name == "arena0-2"
     logs = tmp_path / "logs"
     logs.mkdir()
     check_export_script().stand_in(d, 300, logs)
@@ -488,8 +489,8 @@ def test_an_arena_that_flips_truth_tables_is_replayed_with_each_robot_s_tables(t
     from bnjax.network import unpack_tables
 
     own = unpack_tables(np.asarray(rp.params.network.tables), 3).astype(np.uint8)  # [3, 40, 8]
-    recs = rp.run(300, tables=own[[1, 0, 2]])
-    assert [export.compare(lg, rec).ok for lg, rec in zip(read, recs)][:2] == [False, False]
+    parts = [rp.run(60, tables=own[[1, 0, 2]] if t == 0 else None) for t in range(5)]  # the 60-tick compile again
+    assert [export.compare(lg, [p[j] for p in parts]).ok for j, lg in enumerate(read)][:2] == [False, False]
 
 
 def test_an_arena_export_is_never_overwritten_by_another(swarm_run, tmp_path):
