@@ -75,6 +75,8 @@ Log format (CSV, one header block then one row per control step; `read_log` pars
 - tables (mechanism functions only, after coupling): empty except on a trial's last step,
   where it holds the truth tables the update uses from this step onward, as 0s and 1s:
   node 1's 2^k entries (entry x1 + 2 x2 + ...), then node 2's, ...
+- outputs (mechanism outputs only, after coupling): empty except on a trial's last step,
+  where it holds the output nodes (left right, 0-based) from this step onward.
 
 Random draws of mode "adapt", in this order, each `rand(lo, hi)` an integer uniform in
 [lo, hi] (`math.random(lo, hi)`, or the global `bnjax_random(lo, hi)` when set):
@@ -84,8 +86,10 @@ list[j], node = the rand(1, m)-th of the m allowed nodes not coupled now, in inc
 order; "with_replacement": for j = 1..q: sensor = rand(1, 24), node = the rand(1, m)-th
 of the m allowed nodes (all n unless `exclude_outputs`: then exactly the released
 controller's `math.random(1, N)`); mechanism "functions": for j = 1..q: node =
-rand(1, n), entry = rand(1, 2^k), and that entry of the node's table flips. Nothing is
-drawn after an accepted trial with retest.
+rand(1, n), entry = rand(1, 2^k), and that entry of the node's table flips; mechanism
+"outputs": q = rand(1, 2), first = rand(1, 2) (1: left moves first), then for each of
+the q moves: node = the rand(1, m)-th of the m nodes that are neither output now nor
+(exclude_coupled) fed by a sensor. Nothing is drawn after an accepted trial with retest.
 """
 
 from __future__ import annotations
@@ -138,7 +142,7 @@ _ACCEPTANCES = ("greater", "greater_equal")
 #: Where a mode adapt controller draws from (`lua_controller(random=)`).
 RANDOM_SOURCES = ("math", "argos")
 #: What a mode adapt controller perturbs (`lua_controller(mechanism=)`; bnjax.mechanisms' names).
-MECHANISMS = ("inputs", "functions")
+MECHANISMS = ("inputs", "functions", "outputs")
 _START_POSE = (-1.25, 0.0, -math.pi / 2)  # robot.START_POSE (not imported: keeps this module off the JAX stack)
 
 
@@ -438,7 +442,8 @@ def adapt_settings(protocol) -> dict:
     acceptance rule (`protocol.acceptance.rule`, or `protocol.acceptance` as a string) and
     the sensor-rewiring fields (`protocol.mechanism.perturbation / q_min / q_max /
     exclude_outputs`, or the same names on the protocol itself); for a `Functions`
-    mechanism (truth-table flips), its q_min and q_max and mechanism = "functions".
+    mechanism (truth-table flips), its q_min and q_max and mechanism = "functions"; for
+    `Outputs`, its exclude_coupled and mechanism = "outputs".
     Raises:
       ValueError for what the Lua controller does not implement (a mechanism other than
       sensor rewiring and table flips, annealed acceptance), naming the field.
@@ -451,10 +456,13 @@ def adapt_settings(protocol) -> dict:
     if type(mech).__name__ == "Functions":
         return {"ticks": int(protocol.ticks), "mechanism": "functions", "q_min": int(mech.q_min),
                 "q_max": int(mech.q_max), "acceptance": rule, "retest": bool(protocol.retest)}
+    if type(mech).__name__ == "Outputs":
+        return {"ticks": int(protocol.ticks), "mechanism": "outputs", "exclude_coupled": bool(mech.exclude_coupled),
+                "acceptance": rule, "retest": bool(protocol.retest)}
     missing = [f for f in ("perturbation", "q_min", "q_max", "exclude_outputs") if not hasattr(mech, f)]
     if missing or type(mech).__name__ == "InputsOutputs":
         raise ValueError(f"protocol.mechanism = {mech!r}: the Lua controller implements sensor rewiring (the "
-                         "'inputs' mechanism) and truth-table flips ('functions') only")
+                         "'inputs' mechanism), truth-table flips ('functions') and output moves ('outputs') only")
     return {"ticks": int(protocol.ticks), "perturbation": mech.perturbation, "q_min": int(mech.q_min),
             "q_max": int(mech.q_max), "exclude_outputs": bool(mech.exclude_outputs), "acceptance": rule,
             "retest": bool(protocol.retest)}
@@ -466,7 +474,7 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
                    best_fitness: float = -math.inf, best_coupling=None, saturation: float = 1.0,
                    threshold: float = FOOTBOT.threshold, wheel_speed: float = FOOTBOT.wheel_speed,
                    log_path: str | None = None, log_poses: bool = False, seed: int | None = None,
-                   random: str = "math", mechanism: str = "inputs",
+                   random: str = "math", mechanism: str = "inputs", exclude_coupled: bool = True,
                    check_angles: bool = True) -> str:
     """The Lua controller (ARGoS 3 `lua_controller`, Lua 5.1 to 5.4) of one robot.
 
@@ -510,8 +518,10 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         perturbation .. exclude_outputs above) or "functions" (`mechanisms.Functions`: the
         coupling stays, and q ~ U{q_min..q_max} truth-table entries of the best tables are
         flipped, each a uniform node then a uniform entry of its table; each trial end
-        logs the candidate's tables). An "inputs" controller's text is as it was before
-        the option.
+        logs the candidate's tables), or "outputs" (`mechanisms.Outputs`: the coupling
+        stays, and one or both output nodes of the best pair move, never onto a
+        sensor-fed node with `exclude_coupled`; each trial end logs the candidate's
+        outputs). An "inputs" controller's text is as it was before the option.
       check_angles: init() checks that `robot.proximity[i].angle` is pi/24 + (i-1) pi/12
         (mod 2 pi), i.e. that ARGoS's sensor order is bnjax's.
     Returns:
@@ -577,6 +587,8 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         fields["random"] = _lua_str(random)
     if mechanism != "inputs":  # so does a sensor-rewiring one
         fields["mechanism"] = _lua_str(mechanism)
+    if mechanism == "outputs":
+        fields["exclude_coupled"] = "true" if exclude_coupled else "false"
     lines = ["BNJAX = {"]
     lines += [f"  {k} = {v}," for k, v in fields.items()]
     lines.append(f"  outputs = {_lua_list(outputs + 1)},  -- left, right wheel (1-based)")
@@ -690,10 +702,65 @@ _FUNCTIONS_LINES = {
 }
 
 
+#: The template's lines that `_lua_template` rewrites for mechanism = "outputs": the
+#: coupling stays, and a perturbation moves one or both output nodes of the best pair
+#: (mechanisms.Outputs / move_outputs); each trial end logs the candidate's outputs.
+_OUTPUTS_LINES = {
+    "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).":
+        "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).\n"
+        "-- Mechanism outputs: the coupling stays, and a perturbation moves the output nodes.",
+    "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness":
+        "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness\n"
+        "local OUT0, best_out, coupled  -- mechanism outputs: the exported outputs, the best ones, sensor-fed nodes",
+    '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then':
+        '    check_choice("mechanism", B.mechanism, {"outputs"})\n'
+        '    check_bool("exclude_coupled", B.exclude_coupled)\n'
+        '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then',
+    "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]":
+        "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]\n  OUT0, coupled = {OUT_L, OUT_R}, {}\n"
+        "  for i = 1, S do coupled[B.coupling[i]] = true end",
+    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
+        "-- Move q ~ U{1, 2} of the two output nodes (the first to move: rand(1, 2), left or right),\n"
+        "-- each to the rand(1, m)-th of the m nodes that are neither output now nor, with\n"
+        "-- exclude_coupled, fed by a sensor, in increasing order; returns q.\n"
+        "local function move_outputs()\n"
+        "  local q = rand_int(1, 2)\n"
+        "  local first = rand_int(1, 2)\n"
+        "  local out, order = {OUT_L, OUT_R}, {first, 3 - first}\n"
+        "  for j = 1, q do\n"
+        "    local free = {}\n"
+        "    for v = 1, N do\n"
+        "      if v ~= out[1] and v ~= out[2] and not (B.exclude_coupled and coupled[v]) then free[#free + 1] = v end\n"
+        "    end\n"
+        "    out[order[j]] = free[rand_int(1, #free)]\n"
+        "  end\n"
+        "  OUT_L, OUT_R = out[1], out[2]\n"
+        "  return q\n"
+        "end\n\n"
+        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
+    "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
+    "  if not (accept and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+        "  if accept then\n    best_out = {OUT_L, OUT_R}\n    best_f = tf\n  end\n  local q = 0\n"
+        "  if not (accept and B.retest) then\n    OUT_L, OUT_R = best_out[1], best_out[2]\n    q = move_outputs()\n"
+        "  end",
+    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
+        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
+        "  bnjax_state.outputs = {OUT_L, OUT_R}",
+    '                      "coupling"}) do h[#h + 1] = c end':
+        '                      "coupling", "outputs"}) do h[#h + 1] = c end',
+    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
+        '    put(table.concat(c, " "))\n    put(string.format("%d %d", OUT_L - 1, OUT_R - 1))\n  else\n'
+        '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
+    "  cand, best = copy(B.coupling), copy(B.best_coupling)":
+        "  cand, best = copy(B.coupling), copy(B.best_coupling)\n"
+        "  OUT_L, OUT_R = OUT0[1], OUT0[2]\n  best_out = {OUT0[1], OUT0[2]}",
+}
+
+
 def _lua_template(k: int, random: str = "math", mechanism: str = "inputs") -> str:
     """The controller template for k inputs per node, the random source and the
     mechanism: the k = 3, math.random, inputs one itself, or with `_K3_LINES`,
-    `_ARGOS_RANDOM_LINES` and `_FUNCTIONS_LINES` rewritten (each must be found, so a
+    `_ARGOS_RANDOM_LINES`, `_FUNCTIONS_LINES` or `_OUTPUTS_LINES` rewritten (each must be found, so a
     template edit cannot skip one)."""
     t = _LUA_TEMPLATE
     if k != 3:
@@ -702,6 +769,8 @@ def _lua_template(k: int, random: str = "math", mechanism: str = "inputs") -> st
         t = _rewrite(t, _ARGOS_RANDOM_LINES, {})
     if mechanism == "functions":
         t = _rewrite(t, _FUNCTIONS_LINES, {})
+    elif mechanism == "outputs":
+        t = _rewrite(t, _OUTPUTS_LINES, {})
     return t
 
 
@@ -1202,7 +1271,8 @@ def read_log(path) -> dict[str, np.ndarray]:
     for the M trial ends: event_step int64[M]; event str[M]; trial int64[M];
       trial_fitness float64[M]; best_fitness float64[M] (nan in mode fixed); q int64[M]
       (-1 in mode fixed); coupling int64[M, 24]; with mechanism functions also tables
-      uint8[M, n 2^k] (the candidate's tables, node by node);
+      uint8[M, n 2^k] (the candidate's tables, node by node); with mechanism outputs also
+      outputs int64[M, 2];
     and the header: version, mode, dual, n, trial_ticks, threshold, saturation,
       speed_cm_s, poses as 0-d arrays.
     Raises:
@@ -1290,6 +1360,14 @@ def read_log(path) -> dict[str, np.ndarray]:
                 raise ValueError(f"{path}, line {ln}: tables must be a string of 0s and 1s as long as every "
                                  "trial end's")
         out["tables"] = (np.frombuffer("".join(texts).encode(), np.uint8) - ord("0")).reshape(len(ev), -1)
+    if "outputs" in col:  # mechanism outputs: the candidate's output nodes (left, right; 0-based)
+        pairs = []
+        for ln, r in ev:
+            o = [number(v, "outputs", ln, int) for v in r[col["outputs"]].split()]
+            if len(o) != 2:
+                raise ValueError(f"{path}, line {ln}: outputs has {len(o)} entries, expected 2 (left, right)")
+            pairs.append(o)
+        out["outputs"] = np.array(pairs, np.int64).reshape(len(ev), 2)
     missing = [k for k in ("n", "trial_ticks", "threshold", "saturation", "speed_cm_s") if k not in meta]
     if missing:
         raise ValueError(f"{path}, line 2: the settings lack {', '.join(missing)}")
@@ -1505,11 +1583,17 @@ def log_couplings(log: dict, coupling0, steps: int, *, n: int, trial_ticks: int,
     trials = -(-int(steps) // T)
     if len(ends) < trials - 1:
         raise ValueError(f"{where}: {len(ends)} trial ends, too few to replay {steps} ticks")
-    c = np.concatenate([np.asarray(coupling0, np.int64)[None], np.asarray(log["coupling"][:trials - 1], np.int64)])
+    return _per_trial(coupling0, log["coupling"], trials, n, "coupling", where)
+
+
+def _per_trial(first, logged, trials: int, n: int, name: str, where: str) -> np.ndarray:
+    """Node indices in force per trial: `first` for trial 0, then the `logged` rows of the
+    trial ends before each later trial; every index in 0..n-1 (ValueError naming it)."""
+    c = np.concatenate([np.asarray(first, np.int64)[None], np.asarray(logged[:trials - 1], np.int64)])
     bad = np.argwhere((c < 0) | (c >= n))
     if bad.size:
         j, i = bad[0]
-        raise ValueError(f"{where}: trial {j - 1}'s end logs coupling[{i}] = {c[j, i]}, not a node of 0..{n - 1}")
+        raise ValueError(f"{where}: trial {j - 1}'s end logs {name}[{i}] = {c[j, i]}, not a node of 0..{n - 1}")
     return c
 
 
@@ -1529,6 +1613,17 @@ def log_tables(log: dict, tables0, steps: int, *, trial_ticks: int, where: str =
         raise ValueError(f"{where}: trial ends log {got.shape[1]} table entries; this network has {t0.size} "
                          f"({t0.shape[0]} nodes x {t0.shape[1]})")
     return np.concatenate([t0[None], got.reshape(-1, *t0.shape)])
+
+
+def log_outputs(log: dict, outputs0, steps: int, *, n: int, trial_ticks: int, where: str = "the log") -> np.ndarray:
+    """The output nodes in force in each trial of a mode adapt log of mechanism "outputs",
+    as `log_couplings` gives the couplings: trial 0 has the exported `outputs0` (left,
+    right); trial j >= 1 those logged at trial j-1's end. Returns int64[ceil(steps / T), 2].
+    Raises ValueError (naming `where`) for a log without outputs, or a node outside 0..n-1."""
+    if "outputs" not in log:
+        raise ValueError(f"{where}: no outputs column; the controller is mechanism 'outputs', whose trial ends log "
+                         "the output nodes (a log of another controller?)")
+    return _per_trial(outputs0, log["outputs"], -(-int(steps) // int(trial_ticks)), n, "outputs", where)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1558,6 +1653,32 @@ class DecisionCheck:
         return f"Trial ends: trial {self.first_bad_trial} breaks the controller's protocol: {self.reason}."
 
 
+#: What a mechanism other than sensor rewiring changes, as the log (and `settings`) name it.
+_LOGGED_PART = {"functions": "tables", "outputs": "outputs"}
+
+
+def _flips_problem(q, best, new, coupling, settings) -> str | None:
+    """Why the tables `new` are not the best tables with q flips (None: they may be)."""
+    flipped = int(np.sum(new != best))
+    if not settings["q_min"] <= q <= settings["q_max"]:
+        return f"q = {q}, outside q_min..q_max = {settings['q_min']}..{settings['q_max']}"
+    if flipped > q or (q - flipped) % 2:
+        return f"q = {q} flips, but {flipped} table entries differ from the best tables (at most q, with q's parity)"
+    return None
+
+
+def _outputs_problem(q, best, new, coupling, settings) -> str | None:
+    """Why the outputs `new` are not the best pair with q of them moved (None: they may be)."""
+    moved = int(np.sum(new != best))
+    if q not in (1, 2) or moved != q:
+        return f"q = {q}: one or two outputs move, exactly q of them, and {moved} of {best.tolist()} moved to {new.tolist()}"
+    if new[0] == new[1] or ((new < 0) | (new >= int(settings["n"]))).any():
+        return f"outputs {new.tolist()}: two distinct nodes of 0..{int(settings['n']) - 1}"
+    if settings["exclude_coupled"] and np.isin(new[new != best], coupling).any():
+        return f"outputs {new.tolist()}: an output moved onto a sensor-fed node (exclude_coupled)"
+    return None
+
+
 def check_decisions(log: dict, settings: dict) -> DecisionCheck:
     """Check every trial end of a mode adapt log against the protocol of its controller
     (`controller_settings`), on the log's own numbers, in double as the controller
@@ -1573,7 +1694,11 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
       - mechanism "functions" (`settings["tables"]`: the exported 0/1 tables [n, 2^k],
         which `import_log` adds): the coupling stays, and the candidate's tables are the
         best tables with q flips, so at most q entries differ and their number has q's
-        parity (two flips of one entry cancel); after an accept with retest, the same.
+        parity (two flips of one entry cancel); after an accept with retest, the same;
+      - mechanism "outputs" (`settings["outputs"]` are the controller's own outputs, the
+        exported pair): the coupling stays, q is 1 or 2 and exactly q of the best pair's
+        outputs move, to two distinct nodes, neither fed by a sensor with
+        exclude_coupled; after an accept with retest, the same pair.
     Which sensors, nodes and entries were drawn is not checked (ARGoS's random draws are
     its own)."""
     if settings.get("mode") != "adapt":
@@ -1586,11 +1711,12 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
     greater = settings["acceptance"] == "greater"
     best_f, best = float(settings["best_fitness"]), np.asarray(settings["best_coupling"])
     cand = np.asarray(settings["coupling"])
-    functions = settings.get("mechanism", "inputs") == "functions"
-    if functions:
-        best_t = cand_t = np.asarray(settings["tables"], np.uint8)
-        if "tables" not in log:
-            raise ValueError("check_decisions: a mechanism 'functions' log has a tables column; this one has none")
+    mechanism = settings.get("mechanism", "inputs")
+    part = _LOGGED_PART.get(mechanism)  # what the mechanism changes instead of the coupling, and the log holds
+    if part:
+        best_g = cand_g = np.asarray(settings[part], np.int64)
+        if part not in log:
+            raise ValueError(f"check_decisions: a mechanism {mechanism!r} log has a {part} column; this one has none")
     accepted = 0
 
     def bad(reason: str) -> DecisionCheck:
@@ -1613,34 +1739,27 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
         if accept:
             best, best_f = cand, tf
             accepted += 1
-            if functions:
-                best_t = cand_t
+            if part:
+                best_g = cand_g
         if float(log["best_fitness"][j]) != best_f:
             return bad(f"logged best fitness {float(log['best_fitness'][j])!r}, expected {best_f!r}")
         new, q = np.asarray(log["coupling"][j]), int(log["q"][j])
-        if functions:
-            new_t = np.asarray(log["tables"][j], np.uint8).reshape(best_t.shape)
+        if part:
+            new_g = np.asarray(log[part][j], np.int64).reshape(best_g.shape)
             if not np.array_equal(new, cand):
-                return bad(f"mechanism 'functions' keeps the coupling, and {int(np.sum(new != cand))} sensors moved")
-            if accept and settings["retest"]:
-                if q != 0 or not np.array_equal(new_t, cand_t):
-                    return bad(f"an accept with retest goes on with the same tables and q = 0; logged q = {q} and "
-                               f"{int(np.sum(new_t != cand_t))} entries changed")
-            else:
-                flipped = int(np.sum(new_t != best_t))
-                if not settings["q_min"] <= q <= settings["q_max"]:
-                    return bad(f"q = {q}, outside q_min..q_max = {settings['q_min']}..{settings['q_max']}")
-                if flipped > q or (q - flipped) % 2:
-                    return bad(f"q = {q} flips, but {flipped} table entries differ from the best tables (at most q, "
-                               "with q's parity)")
-            cand_t = new_t
-            continue
-        if ((new < 0) | (new >= allowed.size)).any():
+                return bad(f"mechanism {mechanism!r} keeps the coupling, and {int(np.sum(new != cand))} sensors moved")
+        elif ((new < 0) | (new >= allowed.size)).any():
             return bad(f"its coupling {new.tolist()} holds nodes outside 0..{allowed.size - 1}")
+        now, was = (new_g, cand_g) if part else (new, cand)
         if accept and settings["retest"]:
-            if q != 0 or not np.array_equal(new, cand):
-                return bad(f"an accept with retest goes on with the same coupling and q = 0; logged q = {q} and "
-                           f"{int(np.sum(new != cand))} sensors moved")
+            if q != 0 or not np.array_equal(now, was):
+                changed = {"tables": "entries changed", "outputs": "outputs changed"}.get(part, "sensors moved")
+                return bad(f"an accept with retest goes on with the same {part or 'coupling'} and q = 0; logged "
+                           f"q = {q} and {int(np.sum(now != was))} {changed}")
+        elif part:
+            problem = (_flips_problem if part == "tables" else _outputs_problem)(q, best_g, new_g, cand, settings)
+            if problem:
+                return bad(problem)
         else:
             if not settings["q_min"] <= q <= settings["q_max"]:
                 return bad(f"q = {q}, outside q_min..q_max = {settings['q_min']}..{settings['q_max']}")
@@ -1659,6 +1778,8 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
                 return bad(f"sensors {moved.tolist()} move to nodes {new[moved].tolist()}, not all allowed "
                            "(exclude_outputs: not the output nodes)")
         cand = new
+        if part:
+            cand_g = new_g
     return DecisionCheck(len(log["event_step"]), accepted)
 
 
@@ -2040,11 +2161,12 @@ class ExportReplay:
             speed = FOOTBOT.wheel_speed if np.float32(own) == np.float32(FOOTBOT.wheel_speed) else own
         return cls(params, st, footbot_at(speed), info, False)
 
-    def run(self, ticks: int, coupling=None, tables=None) -> list:
+    def run(self, ticks: int, coupling=None, tables=None, outputs=None) -> list:
         """`ticks` more ticks with `coupling` (None: the one in force; int[24], or int[M, 24]
-        for an arena) and truth `tables` (None: those in force; 0/1 [n, 2^k] as the
-        controller holds them, or [M, n, 2^k]), which then stay in force: one `robot.Tick`
-        of NumPy [ticks] arrays per robot."""
+        for an arena), truth `tables` (None: those in force; 0/1 [n, 2^k] as the controller
+        holds them, or [M, n, 2^k]) and `outputs` (None: those in force; int[2] left, right,
+        or int[M, 2]), which then stay in force: one `robot.Tick` of NumPy [ticks] arrays
+        per robot."""
         import jax
         import jax.numpy as jnp
 
@@ -2060,6 +2182,15 @@ class ExportReplay:
                 raise ValueError(f"tables of shape {t.shape}: this export's replay takes 0/1 entries of shape {want}")
             packed = jnp.asarray(pack_tables(t.astype(bool)).astype(np.asarray(net.tables).dtype))
             self.params = dataclasses.replace(self.params, network=dataclasses.replace(net, tables=packed))
+        if outputs is not None:
+            net = self.params.network
+            o = np.asarray(outputs)
+            n = int(np.asarray(net.inputs).shape[-2])
+            want = ((self.robots,) if self.arena else ()) + (2,)
+            if o.shape != want or (o < 0).any() or (o >= n).any():
+                raise ValueError(f"outputs {o.tolist()}: this export's replay takes nodes of 0..{n - 1}, shape {want}")
+            out = jnp.asarray(o, np.asarray(net.outputs).dtype)
+            self.params = dataclasses.replace(self.params, network=dataclasses.replace(net, outputs=out))
         if coupling is not None:
             c = np.asarray(coupling)
             want = (self.robots, NUM_SENSORS) if self.arena else (NUM_SENSORS,)
@@ -2199,8 +2330,16 @@ def _compare_logs(d: Path, logs: list, controllers: list[str], wheres: list[str]
         per_t = [log_tables(lg, own_t[j], steps, trial_ticks=T, where=w)
                  for j, (lg, w) in enumerate(zip(logs, wheres))]
         tables = np.stack(per_t, axis=1) if rp.arena else per_t[0]
+    outputs = None
+    if any(st["mechanism"] == "outputs" for st in settings):  # the outputs each trial ran with, too
+        own_o = np.asarray(rp.params.network.outputs).reshape(rp.robots, 2)
+        settings = [dict(st, outputs=own_o[j]) for j, st in enumerate(settings)]
+        per_o = [log_outputs(lg, own_o[j], steps, n=n, trial_ticks=T, where=w)
+                 for j, (lg, w) in enumerate(zip(logs, wheres))]
+        outputs = np.stack(per_o, axis=1) if rp.arena else per_o[0]
     # whole trials (one compiled T-tick rollout; the comparison stops where the log does)
-    parts = [rp.run(T, couplings[j], None if tables is None else tables[j]) for j in range(len(couplings))]
+    parts = [rp.run(T, couplings[j], None if tables is None else tables[j], None if outputs is None else outputs[j])
+             for j in range(len(couplings))]
     recs = [_record_concat([p[j] for p in parts]) for j in range(rp.robots)]
     return [dataclasses.replace(compare(lg, r), decisions=check_decisions(lg, st))
             for lg, r, st in zip(logs, recs, settings)]

@@ -35,8 +35,9 @@ def stand_in(d: Path, ticks: int, log_dir: Path, seed: int = 0) -> dict:
     """Run the export `d` for `ticks` ticks with the stand-in for ARGoS: every controller
     of it in its own Lua state (lupa), fed its robot's readings and poses of bnjax's replay
     (`export.ExportReplay`), writing its log into `log_dir` under its own name. Mode adapt
-    runs in closed loop, a trial at a time: each trial is rolled out with the couplings (and,
-    mechanism functions, the truth tables) the controllers chose at the previous trial's end.
+    runs in closed loop, a trial at a time: each trial is rolled out with the couplings (and
+    the truth tables or output nodes, for those mechanisms) the controllers chose at the
+    previous trial's end.
     The draws are the stand-in's own, fixed by `seed`: a math.random controller's Lua state
     gets math.randomseed(seed + robot) before init() (under Lua 5.3 that seeds the C
     library's one generator, which the robots then share, as in ARGoS; unseeded it would
@@ -55,12 +56,12 @@ def stand_in(d: Path, ticks: int, log_dir: Path, seed: int = 0) -> dict:
     names = ([(export.robot_file(export.CONTROLLER_FILE, j), export.robot_file(export.LOG_FILE, j))
               for j in range(info["robots"])] if arena else [(export.CONTROLLER_FILE, export.LOG_FILE)])
     luas = []
-    functions = False
+    functions = outputs = False
     for j, (ctrl, logname) in enumerate(names):
         src = (d / ctrl).read_text().replace(f'"{logname}"', json.dumps(str(Path(log_dir) / logname)))
         lua = LuaRobot(src, positioning="quaternion")
         settings = export.controller_settings(src)
-        functions = settings["mechanism"] == "functions"
+        functions, outputs = settings["mechanism"] == "functions", settings["mechanism"] == "outputs"
         if settings["random"] == "argos":  # robot.random: a Lua function, as ARGoS's
             rng = random.Random(f"{seed}/{info.get('argos_seed')}/{j}")
             lua.L.eval("function(f) robot.random = {uniform_int = function(a, b) return f(a, b) end} end")(
@@ -75,13 +76,19 @@ def stand_in(d: Path, ticks: int, log_dir: Path, seed: int = 0) -> dict:
         tt = lua.g.bnjax_state.tables
         return np.array([tt[i] for i in range(1, n * width + 1)], np.uint8).reshape(n, width)
 
+    def pair(lua):  # the controller's output nodes now (1-based in Lua)
+        o = lua.g.bnjax_state.outputs
+        return np.array([o[1] - 1, o[2] - 1], np.int64)
+
     for t in range(0, ticks, span):
-        coupling = table = None
+        coupling = table = out = None
         if adapt:
             coupling = np.stack([lua.coupling() for lua in luas]) if arena else luas[0].coupling()
         if functions:
             table = np.stack([tables(lua) for lua in luas]) if arena else tables(luas[0])
-        for lua, rec in zip(luas, rp.run(min(span, ticks - t), coupling, table)):
+        if outputs:
+            out = np.stack([pair(lua) for lua in luas]) if arena else pair(luas[0])
+        for lua, rec in zip(luas, rp.run(min(span, ticks - t), coupling, table, out)):
             lua.run(rec.readings, poses=np.concatenate([rec.pos, rec.heading[:, None]], axis=1))
     for lua in luas:
         lua.g.destroy()  # closes the log

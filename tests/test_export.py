@@ -552,10 +552,15 @@ def test_adapt_settings_from_a_protocol():
     with pytest.raises(ValueError, match="acceptance = 'anneal'"):
         export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=mech,
                                                     acceptance=types.SimpleNamespace(rule="anneal")))
-    with pytest.raises(ValueError, match=r"implements sensor rewiring \(the 'inputs' mechanism\) and truth-table "
-                                         r"flips \('functions'\) only"):
+    with pytest.raises(ValueError, match=r"implements sensor rewiring \(the 'inputs' mechanism\), truth-table "
+                                         r"flips \('functions'\) and output moves \('outputs'\) only"):
         export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=types.SimpleNamespace(q_min=1)))
-    from bnjax.mechanisms import Functions, Structure
+    from bnjax.mechanisms import Functions, Outputs, Structure
+
+    got = export.adapt_settings(types.SimpleNamespace(ticks=9, retest=False, mechanism=Outputs(exclude_coupled=False),
+                                                      acceptance="greater"))
+    assert got == {"ticks": 9, "mechanism": "outputs", "exclude_coupled": False, "acceptance": "greater",
+                   "retest": False}
 
     got = export.adapt_settings(types.SimpleNamespace(ticks=50, retest=True, mechanism=Functions(q_min=2, q_max=9),
                                                       acceptance="greater_equal"))
@@ -1141,3 +1146,63 @@ def _best_of(events, t0, j):
             best = cand
         cand = new
     return best
+
+
+# ----------------------------------------------------------------------------- mechanism outputs
+@pytest.mark.parametrize("exclude_coupled", [True, False])
+def test_outputs_mode_matches_a_move_model(exclude_coupled, tmp_path):
+    """Mechanism outputs: ten trials rolled out by bnjax with the output nodes a Python
+    model of `mechanisms.move_outputs` chose (q ~ U{1, 2}, which moves first, then each to
+    the rand(1, m)-th free node); the controller, on the same stream, moves the same
+    outputs, keeps its coupling and sends bnjax's commands tick for tick; its log passes
+    `check_decisions`, and q that does not match the moves is named."""
+    n, T, trials = 100, 100, 10
+    settings = dict(ticks=T, mechanism="outputs", exclude_coupled=exclude_coupled, acceptance="greater",
+                    retest=False, best_fitness=-math.inf)
+    net = bn.random_network(jax.random.key(9), n, 0.79)
+    c0 = np.random.default_rng(1).choice(n - 2, 24, replace=False)
+    log_path = tmp_path / "outputs.csv"
+    src = export.lua_controller(net, c0, mode="adapt", log_path=str(log_path), **settings)
+    assert 'mechanism = "outputs",' in src and "move_outputs" in src
+    draws, model_draws = Stream(5), Stream(5)
+    lua = LuaRobot(src, rand=draws)
+    lua.init()
+    cand = best = [int(v) for v in np.asarray(net.outputs)]
+    best_f = -math.inf
+    state = robot.init_state(jax.random.key(4), n)
+    records, events = [], []
+    for _ in range(trials):
+        params = robot.make_params(dataclasses.replace(net, outputs=jnp.asarray(cand, jnp.int32)), ARENA, c0,
+                                   noise=0.01)
+        state, _, rec = robot.rollout(params, state, T, record=True)
+        rec = jax.tree.map(np.asarray, rec)
+        records.append(rec)
+        lua.run(rec.readings)
+        f = _trial_fitness(rec.readings, rec.wheels, 1.0)
+        accept = f > best_f
+        if accept:
+            best, best_f = cand, f
+        out = list(best)
+        q = model_draws(1, 2)
+        first = model_draws(1, 2)
+        for j in (first, 3 - first)[:q]:
+            free = [v for v in range(n) if v not in out and not (exclude_coupled and v in c0)]
+            out[j - 1] = free[model_draws(1, len(free)) - 1]
+        cand = out
+        events.append(("accept" if accept else "reject", q, list(cand)))
+        o = lua.g.bnjax_state.outputs
+        assert [o[1] - 1, o[2] - 1] == cand
+        np.testing.assert_array_equal(lua.coupling(), c0)
+    lua.g.destroy()
+    assert draws.calls == model_draws.calls
+    np.testing.assert_array_equal(_command_bits(lua.velocities())[:-1], np.concatenate([r.wheels for r in records])[1:])
+    log = export.read_log(log_path)
+    assert log["event"].tolist() == [e[0] for e in events] and {"accept", "reject"} <= set(log["event"].tolist())
+    assert log["outputs"].tolist() == [e[2] for e in events] and log["q"].tolist() == [e[1] for e in events]
+    assert export.compare(log, records).ok
+    st = dict(export.controller_settings(src), outputs=np.asarray(net.outputs))
+    assert st["exclude_coupled"] is exclude_coupled
+    assert export.check_decisions(log, st).ok
+    j = next(i for i, e in enumerate(events) if e[1] == 1)
+    got = export.check_decisions(dict(log, q=np.where(np.arange(trials) == j, 2, log["q"])), st)
+    assert got.first_bad_trial == j and "q = 2: one or two outputs move, exactly q of them, and 1 of" in got.reason

@@ -395,3 +395,35 @@ def test_a_run_that_flips_truth_tables_exports_and_replays_in_closed_loop(tmp_pa
     assert not bad.ok and bad.decisions.first_bad_trial == 0
     assert "an accept with retest goes on with the same tables and q = 0; logged q = 0 and 1 entries changed" in \
         bad.summary()
+
+
+def test_a_run_that_moves_its_outputs_exports_and_replays_in_closed_loop(tmp_path):
+    """The same for `mechanism.name = "outputs"`: the controller moves one or both output
+    nodes and logs them at each trial end; import-log replays with the logged outputs and
+    agrees tick for tick, a replay that kept the exported outputs parts from the log, and
+    an output moved onto a sensor-fed node is named where exclude_coupled forbids it."""
+    from bnjax import export
+
+    c = tmp_path / "o.toml"
+    c.write_text(FUNCTIONS_CONFIG.replace('name = "functions"', 'name = "outputs"'))
+    r = bnjax("run", str(c), "--out", str(tmp_path / "run"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    d, = export.export_run(tmp_path / "run", [0], tmp_path / "x", mode="adapt", noise=0.0)
+    st = export.controller_settings((d / export.CONTROLLER_FILE).read_text())
+    assert (st["mechanism"], st["exclude_coupled"]) == ("outputs", False)  # the authors preset's exclude_outputs
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    check_export_script().stand_in(d, 1600, logs)
+    log = export.read_log(logs / export.LOG_FILE)
+    assert log["outputs"].tolist() == [[99, 98], [99, 78], [32, 76], [32, 76]] and log["q"].tolist() == [0, 1, 2, 0]
+    cmp = export.import_log(d, logs / export.LOG_FILE)
+    assert cmp.ok and cmp.ticks_compared == 1600 and cmp.decisions.accepted == 2, cmp.summary()
+    rp = export.ExportReplay.of(d)
+    couplings = export.log_couplings(log, np.asarray(rp.params.coupling), 1601, n=100, trial_ticks=400)
+    stale = export.compare(log, [rp.run(400, c)[0] for c in couplings])
+    assert not stale.ok and stale.first_divergent_tick == 800, stale.summary()
+    coupled = int(st["coupling"][0])
+    bad = dict(log, outputs=np.array([[99, 98], [99, coupled], [32, 76], [32, 76]]))
+    assert export.check_decisions(bad, dict(st, outputs=np.array([99, 98]))).ok
+    got = export.check_decisions(bad, dict(st, outputs=np.array([99, 98]), exclude_coupled=True))
+    assert got.first_bad_trial == 1 and "an output moved onto a sensor-fed node (exclude_coupled)" in got.reason
