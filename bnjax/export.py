@@ -446,26 +446,24 @@ def adapt_settings(protocol) -> dict:
     `Outputs`, its exclude_coupled and mechanism = "outputs".
     Raises:
       ValueError for what the Lua controller does not implement (a mechanism other than
-      sensor rewiring and table flips, annealed acceptance), naming the field.
+      sensor rewiring, table flips and output moves; annealed acceptance), naming the field.
     """
     mech = getattr(protocol, "mechanism", protocol)
     acc = getattr(protocol, "acceptance", "greater")
     rule = getattr(acc, "rule", acc)
     if rule not in _ACCEPTANCES:
         raise ValueError(f"protocol.acceptance = {rule!r}: the Lua controller implements {list(_ACCEPTANCES)}")
+    common = {"ticks": int(protocol.ticks), "acceptance": rule, "retest": bool(protocol.retest)}
     if type(mech).__name__ == "Functions":
-        return {"ticks": int(protocol.ticks), "mechanism": "functions", "q_min": int(mech.q_min),
-                "q_max": int(mech.q_max), "acceptance": rule, "retest": bool(protocol.retest)}
+        return {**common, "mechanism": "functions", "q_min": int(mech.q_min), "q_max": int(mech.q_max)}
     if type(mech).__name__ == "Outputs":
-        return {"ticks": int(protocol.ticks), "mechanism": "outputs", "exclude_coupled": bool(mech.exclude_coupled),
-                "acceptance": rule, "retest": bool(protocol.retest)}
+        return {**common, "mechanism": "outputs", "exclude_coupled": bool(mech.exclude_coupled)}
     missing = [f for f in ("perturbation", "q_min", "q_max", "exclude_outputs") if not hasattr(mech, f)]
     if missing or type(mech).__name__ == "InputsOutputs":
         raise ValueError(f"protocol.mechanism = {mech!r}: the Lua controller implements sensor rewiring (the "
                          "'inputs' mechanism), truth-table flips ('functions') and output moves ('outputs') only")
-    return {"ticks": int(protocol.ticks), "perturbation": mech.perturbation, "q_min": int(mech.q_min),
-            "q_max": int(mech.q_max), "exclude_outputs": bool(mech.exclude_outputs), "acceptance": rule,
-            "retest": bool(protocol.retest)}
+    return {**common, "perturbation": mech.perturbation, "q_min": int(mech.q_min), "q_max": int(mech.q_max),
+            "exclude_outputs": bool(mech.exclude_outputs)}
 
 
 def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: str = "fixed", ticks: int = 1200,
@@ -1531,21 +1529,17 @@ def controller_settings(source: str) -> dict:
         key, sep, value = line.strip().partition(" = ")
         if not sep:
             raise ValueError(f"the controller's data block holds {line!r}, not 'key = value,'")
-        if value.startswith('"'):  # a string, as _lua_str writes it (\" \\ and \ddd escapes)
-            text, i = [], 1
+        if value.startswith('"'):  # a string, as _lua_str writes it (\" \\, and \ddd for each UTF-8 byte)
+            raw, i = bytearray(), 1
             while value[i] != '"':
-                if value[i] == "\\":
-                    nxt = value[i + 1]
-                    if nxt.isdigit():
-                        text.append(chr(int(value[i + 1:i + 4])))
-                        i += 4
-                        continue
-                    text.append(nxt)
-                    i += 2
-                    continue
-                text.append(value[i])
-                i += 1
-            out[key] = "".join(text)
+                if value[i] == "\\" and value[i + 1].isdigit():
+                    raw.append(int(value[i + 1:i + 4]))
+                    i += 4
+                else:
+                    i += value[i] == "\\"
+                    raw += value[i].encode()
+                    i += 1
+            out[key] = raw.decode("utf-8")
             continue
         value = value.split("--")[0].strip().rstrip(",")
         if value.startswith("{"):
@@ -2098,13 +2092,12 @@ class ExportReplay:
     `comparison_rollout` runs it through a log's couplings; a stand-in for ARGoS
     (scripts/check_export.py) through its controllers' choices, trial by trial.
     Attributes: info (export.json's record), robots (M; 1 for a one-robot export),
-    arena (whether the export is an arena's), ticks_done.
+    arena (whether the export is an arena's).
     """
 
     def __init__(self, params, state, bot, info: dict, arena: bool):
         self.params, self.state, self.bot, self.info, self.arena = params, state, bot, info, arena
         self.robots = int(info["robots"]) if arena else 1
-        self.ticks_done = 0
 
     @classmethod
     def of(cls, export_dir) -> ExportReplay:
@@ -2207,37 +2200,17 @@ class ExportReplay:
             self.state, _, rec = robot.rollout(self.params, self.state, int(ticks), record=True, bot=self.bot,
                                                bounds=False)
             out = [robot.Tick(*[np.asarray(x) for x in rec])]
-        self.ticks_done += int(ticks)
         return out
 
 
-def comparison_rollout(export_dir, steps: int, couplings=None):
-    """bnjax's rollout from the exported starting condition (`ExportReplay`): (a
-    `robot.Tick` record of `steps` ticks, or a list of one per robot for an arena export;
-    export.json's record).
-
-    couplings: None (the exported coupling throughout: mode fixed), or the coupling of
-    each trial of `info["ticks"]` ticks, int[trials, 24] (arena: int[trials, M, 24]), as
-    `log_couplings` reads them from mode adapt logs; trial j's ticks jT .. (j+1)T - 1 run
-    with couplings[j]."""
+def comparison_rollout(export_dir, steps: int):
+    """bnjax's rollout from the exported starting condition with the exported coupling
+    throughout (`ExportReplay`): (a `robot.Tick` record of `steps` ticks, or a list of one
+    per robot for an arena export; export.json's record). An adapting life is replayed
+    trial by trial from its log by `import_log`."""
     rp = ExportReplay.of(export_dir)
-    if couplings is None:
-        recs = rp.run(steps)
-    else:
-        T = int(rp.info["ticks"])
-        couplings = np.asarray(couplings)
-        if len(couplings) * T < steps:
-            raise ValueError(f"{len(couplings)} trials' couplings of {T} ticks cannot cover {steps} ticks")
-        parts = [rp.run(T, c) for c in couplings[:-(-steps // T)]]  # whole trials: one compiled rollout
-        recs = [_record_concat([p[j] for p in parts], steps) for j in range(rp.robots)]
+    recs = rp.run(steps)
     return (recs if rp.arena else recs[0]), rp.info
-
-
-def _record_concat(records, ticks: int | None = None):
-    """`robot.Tick` records one after the other, the first `ticks` ticks (None: all)."""
-    from bnjax import robot
-
-    return robot.Tick(*[np.concatenate(x)[:ticks] for x in zip(*records)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -2319,30 +2292,27 @@ def _compare_logs(d: Path, logs: list, controllers: list[str], wheres: list[str]
     per = [log_couplings(lg, st["coupling"], steps, n=n, trial_ticks=T, where=w)
            for lg, st, w in zip(logs, settings, wheres)]
     couplings = np.stack(per, axis=1) if rp.arena else per[0]
-    tables = None
-    if any(st["mechanism"] == "functions" for st in settings):  # the tables each trial ran with, too
-        from bnjax.network import unpack_tables
-
+    extra = {}  # what the mechanism changes besides the coupling, per trial: the tables or the outputs
+    part = _LOGGED_PART.get(settings[0]["mechanism"])  # one program: an arena's robots share the mechanism
+    if part:
         net = rp.params.network
-        k = int(np.asarray(net.inputs).shape[-1])
-        own_t = unpack_tables(np.asarray(net.tables), k).astype(np.uint8).reshape(rp.robots, n, 2**k)
-        settings = [dict(st, tables=own_t[j]) for j, st in enumerate(settings)]
-        per_t = [log_tables(lg, own_t[j], steps, trial_ticks=T, where=w)
-                 for j, (lg, w) in enumerate(zip(logs, wheres))]
-        tables = np.stack(per_t, axis=1) if rp.arena else per_t[0]
-    outputs = None
-    if any(st["mechanism"] == "outputs" for st in settings):  # the outputs each trial ran with, too
-        own_o = np.asarray(rp.params.network.outputs).reshape(rp.robots, 2)
-        settings = [dict(st, outputs=own_o[j]) for j, st in enumerate(settings)]
-        per_o = [log_outputs(lg, own_o[j], steps, n=n, trial_ticks=T, where=w)
-                 for j, (lg, w) in enumerate(zip(logs, wheres))]
-        outputs = np.stack(per_o, axis=1) if rp.arena else per_o[0]
+        if part == "tables":
+            from bnjax.network import unpack_tables
+
+            k = int(np.asarray(net.inputs).shape[-1])
+            own_g = unpack_tables(np.asarray(net.tables), k).astype(np.uint8).reshape(rp.robots, n, 2**k)
+            per_g = [log_tables(lg, own_g[j], steps, trial_ticks=T, where=w)
+                     for j, (lg, w) in enumerate(zip(logs, wheres))]
+        else:
+            own_g = np.asarray(net.outputs).reshape(rp.robots, 2)
+            per_g = [log_outputs(lg, own_g[j], steps, n=n, trial_ticks=T, where=w)
+                     for j, (lg, w) in enumerate(zip(logs, wheres))]
+        settings = [dict(st, **{part: own_g[j]}) for j, st in enumerate(settings)]
+        extra[part] = np.stack(per_g, axis=1) if rp.arena else per_g[0]
     # whole trials (one compiled T-tick rollout; the comparison stops where the log does)
-    parts = [rp.run(T, couplings[j], None if tables is None else tables[j], None if outputs is None else outputs[j])
-             for j in range(len(couplings))]
-    recs = [_record_concat([p[j] for p in parts]) for j in range(rp.robots)]
-    return [dataclasses.replace(compare(lg, r), decisions=check_decisions(lg, st))
-            for lg, r, st in zip(logs, recs, settings)]
+    parts = [rp.run(T, couplings[j], **{key: v[j] for key, v in extra.items()}) for j in range(len(couplings))]
+    return [dataclasses.replace(compare(lg, [p[j] for p in parts]), decisions=check_decisions(lg, st))
+            for j, (lg, st) in enumerate(zip(logs, settings))]
 
 
 def _import_arena_logs(d: Path, info: dict, log_dir) -> ArenaComparison:

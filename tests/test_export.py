@@ -824,11 +824,11 @@ def test_controller_settings_reads_every_kind_of_value():
     net = bn.random_network(jax.random.key(3), 30, 0.5, k=2)
     c = np.random.default_rng(0).integers(0, 30, 24)
     src = export.lua_controller(net, c, np.arange(30) % 2, dual=True, mode="adapt", ticks=7, best_fitness=-math.inf,
-                                best_coupling=np.arange(24), log_path='logs/"odd" -- name.csv', random="argos",
+                                best_coupling=np.arange(24), log_path='logs/"odd" -- näme.csv', random="argos",
                                 acceptance="greater_equal", q_min=0, q_max=3, exclude_outputs=False, saturation=0.9)
     st = export.controller_settings(src)
     assert st["k"] == 2 and st["dual"] is True and st["mode"] == "adapt" and st["trial_ticks"] == 7
-    assert st["best_fitness"] == -math.inf and st["log_path"] == 'logs/"odd" -- name.csv' and st["random"] == "argos"
+    assert st["best_fitness"] == -math.inf and st["log_path"] == 'logs/"odd" -- näme.csv' and st["random"] == "argos"
     assert (st["acceptance"], st["q_min"], st["q_max"], st["exclude_outputs"]) == ("greater_equal", 0, 3, False)
     assert st["saturation"] == 0.9 and st["seed"] is None
     np.testing.assert_array_equal(st["coupling"], c)
@@ -920,7 +920,8 @@ def test_check_decisions_names_the_first_trial_that_breaks_the_protocol(adapt_lo
     assert got.first_bad_trial == 0 and "logged 'accept', but its fitness" in got.reason, got
     assert "<= the best so far" in got.reason and "(acceptance 'greater')" in got.reason
     ge = export.check_decisions(log, dict(st, acceptance="greater_equal", best_fitness=log["trial_fitness"][0]))
-    assert ge.trials_checked >= 1 and (ge.ok or ge.first_bad_trial > 0)  # a tie accepts under greater_equal
+    ties = [i for i in range(1, 12) if log["trial_fitness"][i] == log["best_fitness"][i - 1]]  # greater_equal accepts
+    assert ge.first_bad_trial == (ties[0] if ties else None), ge
 
 
 def _best_before(log, st, j):
