@@ -75,8 +75,12 @@ Log format (CSV, one header block then one row per control step; `read_log` pars
 - tables (mechanism functions only, after coupling): empty except on a trial's last step,
   where it holds the truth tables the update uses from this step onward, as 0s and 1s:
   node 1's 2^k entries (entry x1 + 2 x2 + ...), then node 2's, ...
-- outputs (mechanism outputs only, after coupling): empty except on a trial's last step,
-  where it holds the output nodes (left right, 0-based) from this step onward.
+- outputs (mechanisms outputs and inputs_outputs only, after coupling): empty except on a
+  trial's last step, where it holds the output nodes (left right, 0-based) from this step
+  onward.
+- inputs (mechanism structure only, after coupling): empty except on a trial's last step,
+  where it holds the network's input links from this step onward: node 1's k input nodes
+  (slot 1 first, the x1 of its table entry), then node 2's, ..., 0-based, space separated.
 
 Random draws of mode "adapt", in this order, each `rand(lo, hi)` an integer uniform in
 [lo, hi] (`math.random(lo, hi)`, or the global `bnjax_random(lo, hi)` when set):
@@ -89,7 +93,15 @@ controller's `math.random(1, N)`); mechanism "functions": for j = 1..q: node =
 rand(1, n), entry = rand(1, 2^k), and that entry of the node's table flips; mechanism
 "outputs": q = rand(1, 2), first = rand(1, 2) (1: left moves first), then for each of
 the q moves: node = the rand(1, m)-th of the m nodes that are neither output now nor
-(exclude_coupled) fed by a sensor. Nothing is drawn after an accepted trial with retest.
+(exclude_coupled) fed by a sensor; mechanism "structure": q = rand(q_min, q_max), then for
+j = 1..q: node = rand(1, n), slot = rand(1, k), and that input link of the node moves to
+the rand(1, m)-th of the m nodes that are not one of the node's inputs now (nor the node
+itself unless self_loops), in increasing order; mechanism "inputs_outputs": u =
+rand(0, 2^23 - 1), and if u < p_outputs 2^23 (p_outputs rounded to float32, so that the
+outputs move with exactly the probability of bnjax's float32 uniform draw) the outputs
+move as for mechanism "outputs" (never onto a node the best coupling feeds, with
+exclude_outputs); then the sensors move as for "inputs", never onto the new outputs with
+exclude_outputs; q counts both. Nothing is drawn after an accepted trial with retest.
 """
 
 from __future__ import annotations
@@ -142,7 +154,7 @@ _ACCEPTANCES = ("greater", "greater_equal")
 #: Where a mode adapt controller draws from (`lua_controller(random=)`).
 RANDOM_SOURCES = ("math", "argos")
 #: What a mode adapt controller perturbs (`lua_controller(mechanism=)`; bnjax.mechanisms' names).
-MECHANISMS = ("inputs", "functions", "outputs")
+MECHANISMS = ("inputs", "functions", "outputs", "structure", "inputs_outputs")
 _START_POSE = (-1.25, 0.0, -math.pi / 2)  # robot.START_POSE (not imported: keeps this module off the JAX stack)
 
 
@@ -443,10 +455,13 @@ def adapt_settings(protocol) -> dict:
     the sensor-rewiring fields (`protocol.mechanism.perturbation / q_min / q_max /
     exclude_outputs`, or the same names on the protocol itself); for a `Functions`
     mechanism (truth-table flips), its q_min and q_max and mechanism = "functions"; for
-    `Outputs`, its exclude_coupled and mechanism = "outputs".
+    `Outputs`, its exclude_coupled and mechanism = "outputs"; for `Structure` (link
+    rewiring), its q_min, q_max, self_loops and mechanism = "structure"; for
+    `InputsOutputs`, the sensor-rewiring fields, p_outputs and mechanism =
+    "inputs_outputs".
     Raises:
-      ValueError for what the Lua controller does not implement (a mechanism other than
-      sensor rewiring, table flips and output moves; annealed acceptance), naming the field.
+      ValueError for what the Lua controller does not implement (a mechanism of the user's
+      own without sensor rewiring's fields; annealed acceptance), naming the field.
     """
     mech = getattr(protocol, "mechanism", protocol)
     acc = getattr(protocol, "acceptance", "greater")
@@ -458,12 +473,19 @@ def adapt_settings(protocol) -> dict:
         return {**common, "mechanism": "functions", "q_min": int(mech.q_min), "q_max": int(mech.q_max)}
     if type(mech).__name__ == "Outputs":
         return {**common, "mechanism": "outputs", "exclude_coupled": bool(mech.exclude_coupled)}
+    if type(mech).__name__ == "Structure":
+        return {**common, "mechanism": "structure", "q_min": int(mech.q_min), "q_max": int(mech.q_max),
+                "self_loops": bool(mech.self_loops)}
     missing = [f for f in ("perturbation", "q_min", "q_max", "exclude_outputs") if not hasattr(mech, f)]
-    if missing or type(mech).__name__ == "InputsOutputs":
-        raise ValueError(f"protocol.mechanism = {mech!r}: the Lua controller implements sensor rewiring (the "
-                         "'inputs' mechanism), truth-table flips ('functions') and output moves ('outputs') only")
-    return {**common, "perturbation": mech.perturbation, "q_min": int(mech.q_min), "q_max": int(mech.q_max),
-            "exclude_outputs": bool(mech.exclude_outputs)}
+    if missing:
+        raise ValueError(f"protocol.mechanism = {mech!r}: the Lua controller implements bnjax's mechanisms "
+                         f"({', '.join(MECHANISMS)}) only (a mechanism with sensor rewiring's fields "
+                         "perturbation, q_min, q_max, exclude_outputs is exported as 'inputs')")
+    rewiring = {"perturbation": mech.perturbation, "q_min": int(mech.q_min), "q_max": int(mech.q_max),
+                "exclude_outputs": bool(mech.exclude_outputs)}
+    if type(mech).__name__ == "InputsOutputs":
+        return {**common, "mechanism": "inputs_outputs", **rewiring, "p_outputs": float(mech.p_outputs)}
+    return {**common, **rewiring}
 
 
 def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: str = "fixed", ticks: int = 1200,
@@ -473,7 +495,7 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
                    threshold: float = FOOTBOT.threshold, wheel_speed: float = FOOTBOT.wheel_speed,
                    log_path: str | None = None, log_poses: bool = False, seed: int | None = None,
                    random: str = "math", mechanism: str = "inputs", exclude_coupled: bool = True,
-                   check_angles: bool = True) -> str:
+                   self_loops: bool = False, p_outputs: float = 0.5, check_angles: bool = True) -> str:
     """The Lua controller (ARGoS 3 `lua_controller`, Lua 5.1 to 5.4) of one robot.
 
     Args:
@@ -519,7 +541,15 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         logs the candidate's tables), or "outputs" (`mechanisms.Outputs`: the coupling
         stays, and one or both output nodes of the best pair move, never onto a
         sensor-fed node with `exclude_coupled`; each trial end logs the candidate's
-        outputs). An "inputs" controller's text is as it was before the option.
+        outputs), or "structure" (`mechanisms.Structure`: the coupling and tables stay, and
+        q ~ U{q_min..q_max} times an input link of a uniform node's uniform slot moves to
+        a node that is not one of its inputs, nor itself unless `self_loops`; each trial
+        end logs the candidate's links), or "inputs_outputs" (`mechanisms.InputsOutputs`:
+        with probability `p_outputs` the outputs move as for "outputs", never onto a node
+        the best coupling feeds with `exclude_outputs`, then sensors move as for
+        "inputs", never onto the new outputs with `exclude_outputs`; q counts both; each
+        trial end logs the outputs too). An "inputs" controller's text is as it was
+        before the option.
       check_angles: init() checks that `robot.proximity[i].angle` is pi/24 + (i-1) pi/12
         (mod 2 pi), i.e. that ARGoS's sensor order is bnjax's.
     Returns:
@@ -561,8 +591,12 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         raise ValueError(f"mechanism = {mechanism!r}; allowed: {list(MECHANISMS)}")
     if mechanism != "inputs" and mode != "adapt":
         raise ValueError(f"mechanism = {mechanism!r}: only mode 'adapt' perturbs (mode {mode!r} is fixed)")
-    if mechanism == "inputs" and perturbation == "distinct_uncoupled" and q_max > NUM_SENSORS:
+    if mechanism in ("inputs", "inputs_outputs") and perturbation == "distinct_uncoupled" and q_max > NUM_SENSORS:
         raise ValueError(f"q_max = {q_max}: distinct_uncoupled moves at most {NUM_SENSORS} sensors")
+    if not isinstance(self_loops, (bool, np.bool_)):
+        raise ValueError(f"self_loops = {self_loops!r}: must be True or False")
+    if not (isinstance(p_outputs, (int, float, np.floating)) and 0.0 <= float(p_outputs) <= 1.0):
+        raise ValueError(f"p_outputs = {p_outputs!r}: must be a probability in [0, 1]")
     if math.isnan(float(best_fitness)):
         raise ValueError("best_fitness = nan: must be a number (-inf allowed)")
     if random not in RANDOM_SOURCES:
@@ -587,6 +621,10 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         fields["mechanism"] = _lua_str(mechanism)
     if mechanism == "outputs":
         fields["exclude_coupled"] = "true" if exclude_coupled else "false"
+    if mechanism == "structure":
+        fields["self_loops"] = "true" if self_loops else "false"
+    if mechanism == "inputs_outputs":  # rounded as bnjax compares it with its float32 uniform draw
+        fields["p_outputs"] = _lua_num(float(np.float32(p_outputs)))
     lines = ["BNJAX = {"]
     lines += [f"  {k} = {v}," for k, v in fields.items()]
     lines.append(f"  outputs = {_lua_list(outputs + 1)},  -- left, right wheel (1-based)")
@@ -755,11 +793,156 @@ _OUTPUTS_LINES = {
 }
 
 
+#: The template's lines that `_lua_template` rewrites for mechanism = "structure": the
+#: coupling stays, and a perturbation moves input links of the best network
+#: (mechanisms.Structure); each trial end logs the candidate's links. "@LOAD@" is the line
+#: that puts the rows INP into the update's own arrays (k = 3: I1, I2, I3; else IN).
+_STRUCTURE_LINES = {
+    "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).":
+        "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).\n"
+        "-- Mechanism structure: the coupling stays, and a perturbation moves the network's input links.",
+    "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness":
+        "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness\n"
+        "local INP, best_inp          -- mechanism structure: the links in force and the best ones (rows of nodes)",
+    '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then':
+        '    check_choice("mechanism", B.mechanism, {"structure"})\n'
+        '    check_bool("self_loops", B.self_loops)\n'
+        '    if B.mechanism ~= "structure" and B.perturbation == "distinct_uncoupled" and B.q_max > S then',
+    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
+        "local function copy_rows(r)\n"
+        "  local c = {}\n"
+        "  for i = 1, #r do c[i] = copy(r[i]) end\n"
+        "  return c\n"
+        "end\n\n"
+        "-- The update reads the links INP from here on.\n"
+        "local function load_inputs()\n"
+        "  @LOAD@\n"
+        "end\n\n"
+        "-- Move q ~ U{q_min..q_max} input links of the rows r (in place): each time a uniform node,\n"
+        "-- a uniform one of its k slots, and the rand(1, m)-th of the m nodes, in increasing order,\n"
+        "-- that are not one of that node's inputs now (nor the node itself unless self_loops); returns q.\n"
+        "local function move_links(r)\n"
+        "  local q = rand_int(B.q_min, B.q_max)\n"
+        "  for _ = 1, q do\n"
+        "    local node = rand_int(1, N)\n"
+        "    local row = r[node]\n"
+        "    local slot = rand_int(1, #row)\n"
+        "    local used, free = {}, {}\n"
+        "    for j = 1, #row do used[row[j]] = true end\n"
+        "    if not B.self_loops then used[node] = true end\n"
+        "    for v = 1, N do\n"
+        "      if not used[v] then free[#free + 1] = v end\n"
+        "    end\n"
+        '    if #free == 0 then fail("node " .. node .. " has no node left to take an input link from") end\n'
+        "    row[slot] = free[rand_int(1, #free)]\n"
+        "  end\n"
+        "  return q\n"
+        "end\n\n"
+        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
+    "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
+    "  if not (accept and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+        "  if accept then\n    best_inp = copy_rows(INP)\n    best_f = tf\n  end\n  local q = 0\n"
+        "  if not (accept and B.retest) then\n    INP = copy_rows(best_inp)\n    q = move_links(INP)\n"
+        "    load_inputs()\n  end",
+    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
+        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
+        "  bnjax_state.inputs = INP",
+    '                      "coupling"}) do h[#h + 1] = c end':
+        '                      "coupling", "inputs"}) do h[#h + 1] = c end',
+    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
+        '    put(table.concat(c, " "))\n    local l = {}\n    for i = 1, N do\n      local r = INP[i]\n'
+        '      for j = 1, #r do l[#l + 1] = string.format("%d", r[j] - 1) end\n    end\n'
+        '    put(table.concat(l, " "))\n  else\n'
+        '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
+    "  cand, best = copy(B.coupling), copy(B.best_coupling)":
+        "  cand, best = copy(B.coupling), copy(B.best_coupling)\n"
+        "  INP, best_inp = copy_rows(B.inputs), copy_rows(B.inputs)\n  load_inputs()",
+}
+#: `_STRUCTURE_LINES`' "@LOAD@" for k = 3 (the unrolled lookup) and for another k.
+_STRUCTURE_LOAD = {3: "for i = 1, N do I1[i], I2[i], I3[i] = INP[i][1], INP[i][2], INP[i][3] end",
+                   None: "for i = 1, N do IN[i] = INP[i] end"}
+
+
+#: The template's lines that `_lua_template` rewrites for mechanism = "inputs_outputs":
+#: with probability p_outputs a perturbation first moves the output nodes of the best pair
+#: (never onto a node the best coupling feeds, with exclude_outputs), then it moves sensors
+#: of the best coupling as "inputs" does (never onto the new outputs, with
+#: exclude_outputs) (mechanisms.InputsOutputs); each trial end logs the outputs too.
+_INPUTS_OUTPUTS_LINES = {
+    "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).":
+        "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).\n"
+        "-- Mechanism inputs_outputs: with probability p_outputs the output nodes move, then sensors move.",
+    "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness":
+        "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness\n"
+        "local OUT0, best_out         -- mechanism inputs_outputs: the exported outputs, the best ones",
+    '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then':
+        '    check_choice("mechanism", B.mechanism, {"inputs_outputs"})\n'
+        '    if not is_num(B.p_outputs) or B.p_outputs < 0 or B.p_outputs > 1 then\n'
+        '      fail("p_outputs = " .. tostring(B.p_outputs) .. ": must be a probability in [0, 1]")\n'
+        '    end\n'
+        '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then',
+    "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]":
+        "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]\n  OUT0 = {OUT_L, OUT_R}",
+    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
+        "-- The nodes a sensor may move to: all, or all but the outputs in force with exclude_outputs.\n"
+        "local function set_allowed()\n"
+        "  allowed, is_allowed = {}, {}\n"
+        "  for i = 1, N do\n"
+        "    is_allowed[i] = not (B.exclude_outputs and (i == OUT_L or i == OUT_R))\n"
+        "    if is_allowed[i] then allowed[#allowed + 1] = i end\n"
+        "  end\n"
+        "end\n\n"
+        "-- Move q ~ U{1, 2} of the two output nodes (the first to move: rand(1, 2), left or right),\n"
+        "-- each to the rand(1, m)-th of the m nodes that are neither output now nor, with\n"
+        "-- exclude_outputs, fed by a sensor of coupling c, in increasing order; returns q.\n"
+        "local function move_outputs(c)\n"
+        "  local coupled = {}\n"
+        "  if B.exclude_outputs then\n"
+        "    for i = 1, S do coupled[c[i]] = true end\n"
+        "  end\n"
+        "  local q = rand_int(1, 2)\n"
+        "  local first = rand_int(1, 2)\n"
+        "  local out, order = {OUT_L, OUT_R}, {first, 3 - first}\n"
+        "  for j = 1, q do\n"
+        "    local free = {}\n"
+        "    for v = 1, N do\n"
+        "      if v ~= out[1] and v ~= out[2] and not coupled[v] then free[#free + 1] = v end\n"
+        "    end\n"
+        '    if #free == 0 then fail("no node is left for an output to move to") end\n'
+        "    out[order[j]] = free[rand_int(1, #free)]\n"
+        "  end\n"
+        "  OUT_L, OUT_R = out[1], out[2]\n"
+        "  return q\n"
+        "end\n\n"
+        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
+    "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
+    "  if not (accept and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+        "  if accept then\n    best = copy(cand)\n    best_out = {OUT_L, OUT_R}\n    best_f = tf\n  end\n"
+        "  local q = 0\n"
+        "  if not (accept and B.retest) then\n    cand = copy(best)\n    OUT_L, OUT_R = best_out[1], best_out[2]\n"
+        "    -- u uniform on 0 .. 2^23 - 1: the outputs move with bnjax's probability P(float32 uniform < p_outputs)\n"
+        "    if rand_int(0, 8388607) < B.p_outputs * 8388608 then q = move_outputs(cand) end\n"
+        "    set_allowed()\n    q = q + perturb(cand)\n  end",
+    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
+        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
+        "  bnjax_state.outputs = {OUT_L, OUT_R}",
+    '                      "coupling"}) do h[#h + 1] = c end':
+        '                      "coupling", "outputs"}) do h[#h + 1] = c end',
+    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
+        '    put(table.concat(c, " "))\n    put(string.format("%d %d", OUT_L - 1, OUT_R - 1))\n  else\n'
+        '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
+    "  cand, best = copy(B.coupling), copy(B.best_coupling)":
+        "  cand, best = copy(B.coupling), copy(B.best_coupling)\n"
+        "  OUT_L, OUT_R = OUT0[1], OUT0[2]\n  best_out = {OUT0[1], OUT0[2]}\n  set_allowed()",
+}
+
+
 def _lua_template(k: int, random: str = "math", mechanism: str = "inputs") -> str:
     """The controller template for k inputs per node, the random source and the
     mechanism: the k = 3, math.random, inputs one itself, or with `_K3_LINES`,
-    `_ARGOS_RANDOM_LINES`, `_FUNCTIONS_LINES` or `_OUTPUTS_LINES` rewritten (each must be found, so a
-    template edit cannot skip one)."""
+    `_ARGOS_RANDOM_LINES` and one mechanism's lines (`_FUNCTIONS_LINES`, `_OUTPUTS_LINES`,
+    `_STRUCTURE_LINES`, `_INPUTS_OUTPUTS_LINES`) rewritten (each must be found, so a template
+    edit cannot skip one)."""
     t = _LUA_TEMPLATE
     if k != 3:
         t = _rewrite(t, _K3_LINES, {"@K@": str(k), "@W@": str(2**k)})
@@ -769,6 +952,10 @@ def _lua_template(k: int, random: str = "math", mechanism: str = "inputs") -> st
         t = _rewrite(t, _FUNCTIONS_LINES, {})
     elif mechanism == "outputs":
         t = _rewrite(t, _OUTPUTS_LINES, {})
+    elif mechanism == "structure":
+        t = _rewrite(t, _STRUCTURE_LINES, {"@LOAD@": _STRUCTURE_LOAD.get(k, _STRUCTURE_LOAD[None])})
+    elif mechanism == "inputs_outputs":
+        t = _rewrite(t, _INPUTS_OUTPUTS_LINES, {})
     return t
 
 
@@ -1135,11 +1322,16 @@ def readme_text(*, n: int, dual: bool, mode: str, trials: int, ticks: int, noise
                 log_path: str | None = LOG_FILE, log_poses: bool = False, source: str | None = None,
                 wheel_speed: float = FOOTBOT.wheel_speed, experiment: str = EXPERIMENT_FILE,
                 controller: str = CONTROLLER_FILE, robots: int = 1, random: str = "math",
-                random_seed: int | None = None) -> str:
+                random_seed: int | None = None, mechanism: str = "inputs") -> str:
     """The export directory's README (Markdown): what is there and the exact command.
-    robots > 1: an arena export (`robot_file` names each robot's controller and log)."""
+    robots > 1: an arena export (`robot_file` names each robot's controller and log).
+    mechanism: what mode adapt changes (`MECHANISMS`)."""
     length = experiment_length(trials, ticks)
     coupling = f"coupling {'adapting online as in bnjax' if mode == 'adapt' else 'fixed'}"
+    if mode == "adapt" and mechanism != "inputs":  # an "inputs" README reads as it did
+        part = {"functions": "truth tables", "outputs": "output nodes", "structure": "input links",
+                "inputs_outputs": "coupling and output nodes"}[mechanism]
+        coupling = f"{part} adapting online as in bnjax (mechanism `{mechanism}`)"
     if robots > 1:
         what = (f"{robots} foot-bots in one arena, each driven by its own random Boolean network of n = {n} "
                 f"nodes, {'dual' if dual else 'direct'} encoding, {coupling}")
@@ -1246,7 +1438,8 @@ def _export_texts(*, network, arena, coupling, trials, ticks, nodes0, pose, dual
     text = readme_text(n=n, dual=dual, mode=mode, trials=trials, ticks=ticks, noise=noise,
                        log_path=LOG_FILE if log else None, log_poses=poses, source=source,
                        wheel_speed=controller_kw.get("wheel_speed", FOOTBOT.wheel_speed),
-                       random=controller_kw.get("random", "math"), random_seed=random_seed)
+                       random=controller_kw.get("random", "math"), random_seed=random_seed,
+                       mechanism=controller_kw.get("mechanism", "inputs"))
     return {EXPERIMENT_FILE: xml, CONTROLLER_FILE: lua, README_FILE: text}
 
 
@@ -1269,8 +1462,9 @@ def read_log(path) -> dict[str, np.ndarray]:
     for the M trial ends: event_step int64[M]; event str[M]; trial int64[M];
       trial_fitness float64[M]; best_fitness float64[M] (nan in mode fixed); q int64[M]
       (-1 in mode fixed); coupling int64[M, 24]; with mechanism functions also tables
-      uint8[M, n 2^k] (the candidate's tables, node by node); with mechanism outputs also
-      outputs int64[M, 2];
+      uint8[M, n 2^k] (the candidate's tables, node by node); with mechanisms outputs and
+      inputs_outputs also outputs int64[M, 2]; with mechanism structure also inputs
+      int64[M, n k] (the candidate's input links, node by node);
     and the header: version, mode, dual, n, trial_ticks, threshold, saturation,
       speed_cm_s, poses as 0-d arrays.
     Raises:
@@ -1366,6 +1560,15 @@ def read_log(path) -> dict[str, np.ndarray]:
                 raise ValueError(f"{path}, line {ln}: outputs has {len(o)} entries, expected 2 (left, right)")
             pairs.append(o)
         out["outputs"] = np.array(pairs, np.int64).reshape(len(ev), 2)
+    if "inputs" in col:  # mechanism structure: the candidate's input links, node by node (0-based)
+        rows_in = []
+        for ln, r in ev:
+            links = [number(v, "inputs", ln, int) for v in r[col["inputs"]].split()]
+            if not links or (rows_in and len(links) != len(rows_in[0])):
+                raise ValueError(f"{path}, line {ln}: inputs must hold every node's input links, as many as every "
+                                 "trial end's")
+            rows_in.append(links)
+        out["inputs"] = np.array(rows_in, np.int64).reshape(len(ev), -1)
     missing = [k for k in ("n", "trial_ticks", "threshold", "saturation", "speed_cm_s") if k not in meta]
     if missing:
         raise ValueError(f"{path}, line 2: the settings lack {', '.join(missing)}")
@@ -1620,6 +1823,23 @@ def log_outputs(log: dict, outputs0, steps: int, *, n: int, trial_ticks: int, wh
     return _per_trial(outputs0, log["outputs"], -(-int(steps) // int(trial_ticks)), n, "outputs", where)
 
 
+def log_inputs(log: dict, inputs0, steps: int, *, n: int, trial_ticks: int, where: str = "the log") -> np.ndarray:
+    """The network's input links in force in each trial of a mode adapt log of mechanism
+    "structure", as `log_couplings` gives the couplings: trial 0 has the exported `inputs0`
+    (int[n, k]); trial j >= 1 the links logged at trial j-1's end. Returns
+    int64[ceil(steps / T), n, k]. Raises ValueError (naming `where`) for a log without
+    links, links of another size, or a node outside 0..n-1."""
+    i0 = np.asarray(inputs0, np.int64)
+    if "inputs" not in log:
+        raise ValueError(f"{where}: no inputs column; the controller is mechanism 'structure', whose trial ends log "
+                         "the network's input links (a log of another controller?)")
+    got = np.asarray(log["inputs"])
+    if got.shape[1:] != (i0.size,):
+        raise ValueError(f"{where}: trial ends log {got.shape[1]} input links; this network has {i0.size} "
+                         f"({i0.shape[0]} nodes x {i0.shape[1]})")
+    return _per_trial(i0.ravel(), got, -(-int(steps) // int(trial_ticks)), n, "inputs", where).reshape(-1, *i0.shape)
+
+
 @dataclasses.dataclass(frozen=True)
 class DecisionCheck:
     """A mode adapt log's trial ends against its controller's protocol (`check_decisions`).
@@ -1647,8 +1867,10 @@ class DecisionCheck:
         return f"Trial ends: trial {self.first_bad_trial} breaks the controller's protocol: {self.reason}."
 
 
-#: What a mechanism other than sensor rewiring changes, as the log (and `settings`) name it.
-_LOGGED_PART = {"functions": "tables", "outputs": "outputs"}
+#: What a mechanism changes besides (or instead of) the coupling, as the log (and
+#: `settings`) name it; every one of them but inputs_outputs keeps the coupling.
+_LOGGED_PART = {"functions": "tables", "outputs": "outputs", "structure": "inputs", "inputs_outputs": "outputs"}
+_CHANGED = {"tables": "entries changed", "outputs": "outputs changed", "inputs": "links changed"}
 
 
 def _flips_problem(q, best, new, coupling, settings) -> str | None:
@@ -1673,6 +1895,73 @@ def _outputs_problem(q, best, new, coupling, settings) -> str | None:
     return None
 
 
+def _links_problem(q, best, new, coupling, settings) -> str | None:
+    """Why the input links `new` (flat, node by node) are not the best links with q moves
+    (None: they may be): at most q links differ (two moves may undo each other), and every
+    moved link is, in its node's final row, a node that is none of the row's other inputs
+    (each move takes a node that is not an input then, and later moves of that row avoid
+    it), nor the node itself unless self_loops."""
+    n = int(settings["n"])
+    if not settings["q_min"] <= q <= settings["q_max"]:
+        return f"q = {q}, outside q_min..q_max = {settings['q_min']}..{settings['q_max']}"
+    moved = np.flatnonzero(new != best)
+    if len(moved) > q:
+        return f"q = {q} link moves, but {len(moved)} input links differ from the best network's (at most q)"
+    if ((new < 0) | (new >= n)).any():
+        return f"its input links hold nodes outside 0..{n - 1}"
+    rows = new.reshape(n, -1)
+    k = rows.shape[1]
+    for e in moved:
+        node, slot = divmod(int(e), k)
+        if np.isin(rows[node, slot], np.delete(rows[node], slot)):
+            return f"node {node}'s moved input link (slot {slot}) takes node {rows[node, slot]}, already one of its inputs"
+        if rows[node, slot] == node and not settings.get("self_loops", False):
+            return f"node {node}'s moved input link (slot {slot}) takes the node itself (self_loops is false)"
+    return None
+
+
+def _rewiring_problem(q, best, new, allowed, settings) -> str | None:
+    """Why the coupling `new` is not the best coupling with q sensors moved to `allowed`
+    nodes by the perturbation (None: it may be)."""
+    if not settings["q_min"] <= q <= settings["q_max"]:
+        return f"q = {q}, outside q_min..q_max = {settings['q_min']}..{settings['q_max']}"
+    moved = np.flatnonzero(new != best)
+    if settings["perturbation"] == "distinct_uncoupled":
+        nodes = new[moved]
+        if len(moved) != q:
+            return (f"q = {q}, but {len(moved)} sensors differ from the best coupling (distinct_uncoupled moves "
+                    "exactly q)")
+        if len(set(nodes.tolist())) != len(nodes) or np.isin(nodes, np.delete(new, moved)).any():
+            return (f"a moved sensor feeds a node another sensor feeds (sensors {moved.tolist()} -> nodes "
+                    f"{nodes.tolist()}; distinct_uncoupled moves to uncoupled nodes)")
+    elif len(moved) > q:
+        return f"q = {q}, but {len(moved)} sensors differ from the best coupling"
+    if not allowed[new[moved]].all():
+        return (f"sensors {moved.tolist()} move to nodes {new[moved].tolist()}, not all allowed (exclude_outputs: "
+                "not the output nodes)")
+    return None
+
+
+def _inputs_outputs_problem(q, best, new, best_out, new_out, settings) -> str | None:
+    """Why (coupling `new`, outputs `new_out`) is not (best, best_out) with, maybe, one or
+    both outputs moved (never onto a node of the best coupling, with exclude_outputs), then
+    sensors moved as "inputs" does (never onto the new outputs, with exclude_outputs),
+    q counting both (None: it may be)."""
+    n = int(settings["n"])
+    qo = int(np.sum(new_out != best_out))  # a moved output never lands where it was
+    if qo:
+        if new_out[0] == new_out[1] or ((new_out < 0) | (new_out >= n)).any():
+            return f"outputs {new_out.tolist()}: two distinct nodes of 0..{n - 1}"
+        if settings["exclude_outputs"] and np.isin(new_out[new_out != best_out], best).any():
+            return (f"outputs {new_out.tolist()}: an output moved onto a node the best coupling feeds "
+                    "(exclude_outputs)")
+    allowed = np.ones(n, bool)
+    if settings["exclude_outputs"]:
+        allowed[new_out] = False
+    problem = _rewiring_problem(q - qo, best, new, allowed, settings)
+    return None if problem is None else f"q = {q} with {qo} output moves: {problem}"
+
+
 def check_decisions(log: dict, settings: dict) -> DecisionCheck:
     """Check every trial end of a mode adapt log against the protocol of its controller
     (`controller_settings`), on the log's own numbers, in double as the controller
@@ -1692,7 +1981,16 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
       - mechanism "outputs" (`settings["outputs"]` are the controller's own outputs, the
         exported pair): the coupling stays, q is 1 or 2 and exactly q of the best pair's
         outputs move, to two distinct nodes, neither fed by a sensor with
-        exclude_coupled; after an accept with retest, the same pair.
+        exclude_coupled; after an accept with retest, the same pair;
+      - mechanism "structure" (`settings["inputs"]`: the exported links [n, k], which
+        `import_log` adds): the coupling stays, at most q links differ from the best
+        network's, and each moved link is none of its row's other inputs, nor its own
+        node unless self_loops (`_links_problem`); after an accept with retest, the same;
+      - mechanism "inputs_outputs" (`settings["outputs"]`): the outputs that moved (0, 1
+        or 2 of the best pair) are distinct and, with exclude_outputs, not fed by the
+        best coupling; the rest of q moves sensors as "inputs" does, with the new outputs
+        excluded (`_inputs_outputs_problem`); after an accept with retest, the same
+        coupling and outputs.
     Which sensors, nodes and entries were drawn is not checked (ARGoS's random draws are
     its own)."""
     if settings.get("mode") != "adapt":
@@ -1706,11 +2004,13 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
     best_f, best = float(settings["best_fitness"]), np.asarray(settings["best_coupling"])
     cand = np.asarray(settings["coupling"])
     mechanism = settings.get("mechanism", "inputs")
-    part = _LOGGED_PART.get(mechanism)  # what the mechanism changes instead of the coupling, and the log holds
+    part = _LOGGED_PART.get(mechanism)  # what the mechanism changes besides the coupling, and the log holds
+    keeps = part is not None and mechanism != "inputs_outputs"  # the coupling stays
     if part:
-        best_g = cand_g = np.asarray(settings[part], np.int64)
+        best_g = cand_g = np.asarray(settings[part], np.int64).ravel()
         if part not in log:
             raise ValueError(f"check_decisions: a mechanism {mechanism!r} log has a {part} column; this one has none")
+    problems = {"tables": _flips_problem, "outputs": _outputs_problem, "inputs": _links_problem}
     accepted = 0
 
     def bad(reason: str) -> DecisionCheck:
@@ -1738,39 +2038,29 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
         if float(log["best_fitness"][j]) != best_f:
             return bad(f"logged best fitness {float(log['best_fitness'][j])!r}, expected {best_f!r}")
         new, q = np.asarray(log["coupling"][j]), int(log["q"][j])
-        if part:
-            new_g = np.asarray(log[part][j], np.int64).reshape(best_g.shape)
+        new_g = np.asarray(log[part][j], np.int64).ravel() if part else None
+        if keeps:
             if not np.array_equal(new, cand):
                 return bad(f"mechanism {mechanism!r} keeps the coupling, and {int(np.sum(new != cand))} sensors moved")
         elif ((new < 0) | (new >= allowed.size)).any():
             return bad(f"its coupling {new.tolist()} holds nodes outside 0..{allowed.size - 1}")
-        now, was = (new_g, cand_g) if part else (new, cand)
         if accept and settings["retest"]:
-            if q != 0 or not np.array_equal(now, was):
-                changed = {"tables": "entries changed", "outputs": "outputs changed"}.get(part, "sensors moved")
-                return bad(f"an accept with retest goes on with the same {part or 'coupling'} and q = 0; logged "
-                           f"q = {q} and {int(np.sum(now != was))} {changed}")
-        elif part:
-            problem = (_flips_problem if part == "tables" else _outputs_problem)(q, best_g, new_g, cand, settings)
+            moved = [f"{int(np.sum(new != cand))} sensors moved"] if not keeps else []
+            if part:
+                moved.append(f"{int(np.sum(new_g != cand_g))} {_CHANGED[part]}")
+            if q != 0 or not np.array_equal(new, cand) or (part and not np.array_equal(new_g, cand_g)):
+                same = " and ".join((["coupling"] if not keeps else []) + ([part] if part else []))
+                return bad(f"an accept with retest goes on with the same {same} and q = 0; logged q = {q} and "
+                           f"{' and '.join(moved)}")
+        else:
+            if keeps:
+                problem = problems[part](q, best_g, new_g, cand, settings)
+            elif part:
+                problem = _inputs_outputs_problem(q, best, new, best_g, new_g, settings)
+            else:
+                problem = _rewiring_problem(q, best, new, allowed, settings)
             if problem:
                 return bad(problem)
-        else:
-            if not settings["q_min"] <= q <= settings["q_max"]:
-                return bad(f"q = {q}, outside q_min..q_max = {settings['q_min']}..{settings['q_max']}")
-            moved = np.flatnonzero(new != best)
-            if settings["perturbation"] == "distinct_uncoupled":
-                nodes = new[moved]
-                if len(moved) != q:
-                    return bad(f"q = {q}, but {len(moved)} sensors differ from the best coupling "
-                               "(distinct_uncoupled moves exactly q)")
-                if len(set(nodes.tolist())) != len(nodes) or np.isin(nodes, np.delete(new, moved)).any():
-                    return bad(f"a moved sensor feeds a node another sensor feeds (sensors {moved.tolist()} -> "
-                               f"nodes {nodes.tolist()}; distinct_uncoupled moves to uncoupled nodes)")
-            elif len(moved) > q:
-                return bad(f"q = {q}, but {len(moved)} sensors differ from the best coupling")
-            if not allowed[new[moved]].all():
-                return bad(f"sensors {moved.tolist()} move to nodes {new[moved].tolist()}, not all allowed "
-                           "(exclude_outputs: not the output nodes)")
         cand = new
         if part:
             cand_g = new_g
@@ -1964,7 +2254,7 @@ def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: 
                                      log_path=LOG_FILE if log else None, log_poses=log,
                                      source=f"{run_dir} rows {first}-{last}, trial {epoch + 1} ({trial})",
                                      wheel_speed=float(one[0].wheel_speed), robots=m, random=random,
-                                     random_seed=argos_seed)
+                                     random_seed=argos_seed, mechanism=adapt.get("mechanism", "inputs"))
     info = {"run": str(run_dir), "rows": rows, "robots": m, "n": int(hist["n"][first]),
             "bias": float(hist["bias"][first]), "encoding": str(hist["encoding"][first]),
             "replica": int(hist["replica"][first]), "trial": trial, "physics": program.protocol.physics,
@@ -2154,12 +2444,13 @@ class ExportReplay:
             speed = FOOTBOT.wheel_speed if np.float32(own) == np.float32(FOOTBOT.wheel_speed) else own
         return cls(params, st, footbot_at(speed), info, False)
 
-    def run(self, ticks: int, coupling=None, tables=None, outputs=None) -> list:
+    def run(self, ticks: int, coupling=None, tables=None, outputs=None, inputs=None) -> list:
         """`ticks` more ticks with `coupling` (None: the one in force; int[24], or int[M, 24]
         for an arena), truth `tables` (None: those in force; 0/1 [n, 2^k] as the controller
-        holds them, or [M, n, 2^k]) and `outputs` (None: those in force; int[2] left, right,
-        or int[M, 2]), which then stay in force: one `robot.Tick` of NumPy [ticks] arrays
-        per robot."""
+        holds them, or [M, n, 2^k]), `outputs` (None: those in force; int[2] left, right,
+        or int[M, 2]) and input links `inputs` (None: those in force; int[n, k], or
+        [M, n, k]), which then stay in force: one `robot.Tick` of NumPy [ticks] arrays per
+        robot."""
         import jax
         import jax.numpy as jnp
 
@@ -2184,6 +2475,16 @@ class ExportReplay:
                 raise ValueError(f"outputs {o.tolist()}: this export's replay takes nodes of 0..{n - 1}, shape {want}")
             out = jnp.asarray(o, np.asarray(net.outputs).dtype)
             self.params = dataclasses.replace(self.params, network=dataclasses.replace(net, outputs=out))
+        if inputs is not None:
+            net = self.params.network
+            have = np.asarray(net.inputs)
+            i = np.asarray(inputs)
+            n = int(have.shape[-2])
+            if i.shape != have.shape or (i < 0).any() or (i >= n).any():
+                raise ValueError(f"inputs of shape {i.shape}: this export's replay takes nodes of 0..{n - 1}, shape "
+                                 f"{have.shape}")
+            self.params = dataclasses.replace(self.params, network=dataclasses.replace(
+                net, inputs=jnp.asarray(i, have.dtype)))
         if coupling is not None:
             c = np.asarray(coupling)
             want = (self.robots, NUM_SENSORS) if self.arena else (NUM_SENSORS,)
@@ -2292,7 +2593,7 @@ def _compare_logs(d: Path, logs: list, controllers: list[str], wheres: list[str]
     per = [log_couplings(lg, st["coupling"], steps, n=n, trial_ticks=T, where=w)
            for lg, st, w in zip(logs, settings, wheres)]
     couplings = np.stack(per, axis=1) if rp.arena else per[0]
-    extra = {}  # what the mechanism changes besides the coupling, per trial: the tables or the outputs
+    extra = {}  # what the mechanism changes besides the coupling, per trial: the tables, outputs or links
     part = _LOGGED_PART.get(settings[0]["mechanism"])  # one program: an arena's robots share the mechanism
     if part:
         net = rp.params.network
@@ -2302,6 +2603,10 @@ def _compare_logs(d: Path, logs: list, controllers: list[str], wheres: list[str]
             k = int(np.asarray(net.inputs).shape[-1])
             own_g = unpack_tables(np.asarray(net.tables), k).astype(np.uint8).reshape(rp.robots, n, 2**k)
             per_g = [log_tables(lg, own_g[j], steps, trial_ticks=T, where=w)
+                     for j, (lg, w) in enumerate(zip(logs, wheres))]
+        elif part == "inputs":
+            own_g = np.asarray(net.inputs).reshape(rp.robots, n, -1)
+            per_g = [log_inputs(lg, own_g[j], steps, n=n, trial_ticks=T, where=w)
                      for j, (lg, w) in enumerate(zip(logs, wheres))]
         else:
             own_g = np.asarray(net.outputs).reshape(rp.robots, 2)

@@ -36,8 +36,8 @@ def stand_in(d: Path, ticks: int, log_dir: Path, seed: int = 0) -> dict:
     of it in its own Lua state (lupa), fed its robot's readings and poses of bnjax's replay
     (`export.ExportReplay`), writing its log into `log_dir` under its own name. Mode adapt
     runs in closed loop, a trial at a time: each trial is rolled out with the couplings (and
-    the truth tables or output nodes, for those mechanisms) the controllers chose at the
-    previous trial's end.
+    the truth tables, output nodes or input links, for those mechanisms) the controllers
+    chose at the previous trial's end.
     The draws are the stand-in's own, fixed by `seed`: a math.random controller's Lua state
     gets math.randomseed(seed + robot) before init() (under Lua 5.3 that seeds the C
     library's one generator, which the robots then share, as in ARGoS; unseeded it would
@@ -56,12 +56,12 @@ def stand_in(d: Path, ticks: int, log_dir: Path, seed: int = 0) -> dict:
     names = ([(export.robot_file(export.CONTROLLER_FILE, j), export.robot_file(export.LOG_FILE, j))
               for j in range(info["robots"])] if arena else [(export.CONTROLLER_FILE, export.LOG_FILE)])
     luas = []
-    functions = outputs = False
+    mechanism = "inputs"
     for j, (ctrl, logname) in enumerate(names):
         src = (d / ctrl).read_text().replace(f'"{logname}"', json.dumps(str(Path(log_dir) / logname)))
         lua = LuaRobot(src, positioning="quaternion")
         settings = export.controller_settings(src)
-        functions, outputs = settings["mechanism"] == "functions", settings["mechanism"] == "outputs"
+        mechanism = settings["mechanism"]  # one program: an arena's robots share it
         if settings["random"] == "argos":  # robot.random: a Lua function, as ARGoS's
             rng = random.Random(f"{seed}/{info.get('argos_seed')}/{j}")
             lua.L.eval("function(f) robot.random = {uniform_int = function(a, b) return f(a, b) end} end")(
@@ -70,25 +70,31 @@ def stand_in(d: Path, ticks: int, log_dir: Path, seed: int = 0) -> dict:
             lua.L.execute(f"math.randomseed({int(seed) + j})")
         lua.init()
         luas.append(lua)
-    n, width = int(info["n"]), 2 ** int(np.asarray(rp.params.network.inputs).shape[-1])
+    net = rp.params.network
+    n, k = int(info["n"]), int(np.asarray(net.inputs).shape[-1])
 
     def tables(lua):  # the controller's truth tables now (flat, 1-based in Lua)
         tt = lua.g.bnjax_state.tables
-        return np.array([tt[i] for i in range(1, n * width + 1)], np.uint8).reshape(n, width)
+        return np.array([tt[i] for i in range(1, n * 2**k + 1)], np.uint8).reshape(n, 2**k)
 
     def pair(lua):  # the controller's output nodes now (1-based in Lua)
         o = lua.g.bnjax_state.outputs
         return np.array([o[1] - 1, o[2] - 1], np.int64)
 
+    def links(lua):  # the controller's input links now (rows of 1-based nodes in Lua)
+        rows = lua.g.bnjax_state.inputs
+        return np.array([[rows[i][s] - 1 for s in range(1, k + 1)] for i in range(1, n + 1)], np.int64)
+
+    # what each mechanism changes besides the coupling, read from the controllers' state
+    read = {"functions": ("tables", tables), "outputs": ("outputs", pair), "inputs_outputs": ("outputs", pair),
+            "structure": ("inputs", links)}.get(mechanism)
     for t in range(0, ticks, span):
-        coupling = table = out = None
+        coupling, extra = None, {}
         if adapt:
             coupling = np.stack([lua.coupling() for lua in luas]) if arena else luas[0].coupling()
-        if functions:
-            table = np.stack([tables(lua) for lua in luas]) if arena else tables(luas[0])
-        if outputs:
-            out = np.stack([pair(lua) for lua in luas]) if arena else pair(luas[0])
-        for lua, rec in zip(luas, rp.run(min(span, ticks - t), coupling, table, out)):
+        if adapt and read:
+            extra[read[0]] = np.stack([read[1](lua) for lua in luas]) if arena else read[1](luas[0])
+        for lua, rec in zip(luas, rp.run(min(span, ticks - t), coupling, **extra)):
             lua.run(rec.readings, poses=np.concatenate([rec.pos, rec.heading[:, None]], axis=1))
     for lua in luas:
         lua.g.destroy()  # closes the log

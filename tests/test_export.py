@@ -423,6 +423,24 @@ def test_init_rejects_corrupted_data(mutate, message):
         LuaRobot(mutate(src)).init()
 
 
+@pytest.mark.parametrize("mechanism, old, new, message", [
+    ("inputs_outputs", "  p_outputs = 0.5,", "  p_outputs = 2,", r"p_outputs = 2: must be a probability in \[0, 1\]"),
+    ("inputs_outputs", '  mechanism = "inputs_outputs",', '  mechanism = "outputs",',
+     r"mechanism = outputs: allowed: inputs_outputs"),
+    ("structure", "  self_loops = false,", "  self_loops = 0,", r"self_loops must be true or false, got 0"),
+    ("structure", '  mechanism = "structure",', '  mechanism = "functions",', r"mechanism = functions: allowed: structure"),
+])
+def test_init_rejects_corrupted_mechanism_data(mechanism, old, new, message):
+    """A mechanism's own settings are checked in init() too, and a data block edited to
+    another mechanism than the script's is refused."""
+    net = bn.random_network(jax.random.key(1), 100, 0.5)
+    src = export.lua_controller(net, np.arange(24), mode="adapt", mechanism=mechanism)
+    LuaRobot(src).init()
+    assert src.count(old) == 1
+    with pytest.raises(LUA.LuaError, match="bnjax controller: " + message):
+        LuaRobot(src.replace(old, new)).init()
+
+
 @pytest.mark.parametrize("setup, kw, message", [
     ("robot.proximity = nil", {}, r"robot.proximity has 0 entries.*footbot_proximity"),
     ("robot.proximity[3].angle = 0.0", {}, r"proximity\[3\].angle.*sensor order"),
@@ -479,6 +497,14 @@ def test_python_side_validation():
     ({"mode": "adapt", "q_max": 25}, r"^q_max = 25: distinct_uncoupled moves at most 24 sensors$"),
     ({"best_fitness": math.nan}, r"^best_fitness = nan: must be a number \(-inf allowed\)$"),
     ({"coupling": np.arange(24.0)}, r"^coupling must be 24 integer node indices, got shape \(24,\) dtype float64$"),
+    ({"mode": "adapt", "mechanism": "inputs_outputs", "p_outputs": 1.5}, r"^p_outputs = 1.5: must be a probability in "
+                                                                         r"\[0, 1\]$"),
+    ({"mode": "adapt", "mechanism": "inputs_outputs", "q_max": 25},
+     r"^q_max = 25: distinct_uncoupled moves at most 24 sensors$"),
+    ({"mode": "adapt", "mechanism": "structure", "self_loops": "no"}, r"^self_loops = 'no': must be True or False$"),
+    ({"mode": "fixed", "mechanism": "structure"}, r"^mechanism = 'structure': only mode 'adapt' perturbs"),
+    ({"mode": "adapt", "mechanism": "swap"}, r"^mechanism = 'swap'; allowed: \['inputs', 'functions', 'outputs', "
+                                             r"'structure', 'inputs_outputs'\]$"),
 ])
 def test_controller_arguments_that_cannot_be_exported_are_named(kw, message):
     net = bn.random_network(jax.random.key(1), 100, 0.5)
@@ -552,10 +578,10 @@ def test_adapt_settings_from_a_protocol():
     with pytest.raises(ValueError, match="acceptance = 'anneal'"):
         export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=mech,
                                                     acceptance=types.SimpleNamespace(rule="anneal")))
-    with pytest.raises(ValueError, match=r"implements sensor rewiring \(the 'inputs' mechanism\), truth-table "
-                                         r"flips \('functions'\) and output moves \('outputs'\) only"):
+    with pytest.raises(ValueError, match=r"protocol.mechanism = namespace\(q_min=1\): the Lua controller implements "
+                                         r"bnjax's mechanisms \(inputs, functions, outputs, structure, inputs_outputs\)"):
         export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=types.SimpleNamespace(q_min=1)))
-    from bnjax.mechanisms import Functions, Outputs, Structure
+    from bnjax.mechanisms import Functions, InputsOutputs, Outputs, Structure
 
     got = export.adapt_settings(types.SimpleNamespace(ticks=9, retest=False, mechanism=Outputs(exclude_coupled=False),
                                                       acceptance="greater"))
@@ -566,8 +592,14 @@ def test_adapt_settings_from_a_protocol():
                                                       acceptance="greater_equal"))
     assert got == {"ticks": 50, "mechanism": "functions", "q_min": 2, "q_max": 9, "acceptance": "greater_equal",
                    "retest": True}
-    with pytest.raises(ValueError, match=r"protocol.mechanism = Structure\(q_min=1, q_max=6, self_loops=False\)"):
-        export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=Structure(), acceptance="greater"))
+    got = export.adapt_settings(types.SimpleNamespace(ticks=7, retest=False, mechanism=Structure(2, 5, True),
+                                                      acceptance="greater"))
+    assert got == {"ticks": 7, "mechanism": "structure", "q_min": 2, "q_max": 5, "self_loops": True,
+                   "acceptance": "greater", "retest": False}
+    got = export.adapt_settings(types.SimpleNamespace(ticks=8, retest=True, acceptance="greater",
+                                                      mechanism=InputsOutputs("with_replacement", 1, 4, False, 0.25)))
+    assert got == {"ticks": 8, "mechanism": "inputs_outputs", "perturbation": "with_replacement", "q_min": 1,
+                   "q_max": 4, "exclude_outputs": False, "p_outputs": 0.25, "acceptance": "greater", "retest": True}
 
 
 # ----------------------------------------------------------------------------- .argos
@@ -1207,3 +1239,229 @@ def test_outputs_mode_matches_a_move_model(exclude_coupled, tmp_path):
     j = next(i for i, e in enumerate(events) if e[1] == 1)
     got = export.check_decisions(dict(log, q=np.where(np.arange(trials) == j, 2, log["q"])), st)
     assert got.first_bad_trial == j and "q = 2: one or two outputs move, exactly q of them, and 1 of" in got.reason
+
+
+# ----------------------------------------------------------------------------- mechanism structure
+class LinkModel:
+    """Mechanism structure in plain Python (mechanisms.Structure's rule, the draws in the
+    order bnjax.export documents): the candidate's input links [n, k]."""
+
+    def __init__(self, inputs, settings, rand):
+        self.p, self.rand = types.SimpleNamespace(**settings), rand
+        self.candidate = np.array(inputs, np.int64)
+        self.best, self.best_f = self.candidate.copy(), float(self.p.best_fitness)
+
+    def decide(self, f):
+        accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
+        if accept:
+            self.best, self.best_f = self.candidate.copy(), f
+        q = 0
+        if not (accept and self.p.retest):
+            self.candidate = self.best.copy()
+            q = self.rand(self.p.q_min, self.p.q_max)
+            n, k = self.candidate.shape
+            for _ in range(q):
+                node = self.rand(1, n) - 1
+                slot = self.rand(1, k) - 1
+                row = self.candidate[node]
+                free = [v for v in range(n) if v not in row and (self.p.self_loops or v != node)]
+                row[slot] = free[self.rand(1, len(free)) - 1]
+        return ("accept" if accept else "reject"), q
+
+
+STRUCTURE_CASES = {  # k, network seed, settings (q_max 30 at k = 2: rows take several moves, some undo each other)
+    "k3": (3, 9, dict(ticks=100, mechanism="structure", q_min=1, q_max=6, self_loops=False, acceptance="greater",
+                   retest=False, best_fitness=-math.inf)),
+    "k2_self_loops_retest": (2, 10, dict(ticks=100, mechanism="structure", q_min=2, q_max=30, self_loops=True,
+                                     acceptance="greater", retest=True, best_fitness=0.0)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(STRUCTURE_CASES))
+def test_structure_mode_matches_a_link_model(name, tmp_path):
+    """Mechanism structure: ten trials, each rolled out by bnjax with the links the model
+    chose; the controller, drawing from the same stream, moves the same links (its links
+    equal the model's after every trial end, and its log holds them), keeps its coupling
+    and tables, and sends bnjax's commands tick for tick; `check_decisions` passes its
+    log and names links that break the rule."""
+    k, seed, settings = STRUCTURE_CASES[name]
+    trials, n, T = 10, 100, settings["ticks"]
+    net = bn.random_network(jax.random.key(seed), n, 0.79, k=k)
+    c0 = np.random.default_rng(1).choice(n - 2, 24, replace=False)
+    i0 = np.asarray(net.inputs).astype(np.int64)
+    log_path = tmp_path / "structure.csv"
+    src = export.lua_controller(net, c0, mode="adapt", log_path=str(log_path), **settings)
+    assert 'mechanism = "structure",' in src and "move_links" in src
+    assert f"self_loops = {'true' if settings['self_loops'] else 'false'}," in src
+    draws = Stream(31)
+    model = LinkModel(i0, settings, Stream(31))
+    lua = LuaRobot(src, rand=draws)
+    lua.init()
+    state = robot.init_state(jax.random.key(4), n)
+    records, events = [], []
+    for _ in range(trials):
+        params = robot.make_params(dataclasses.replace(net, inputs=jnp.asarray(model.candidate, jnp.int32)), ARENA,
+                                   c0, noise=0.01)
+        state, _, rec = robot.rollout(params, state, T, record=True)
+        rec = jax.tree.map(np.asarray, rec)
+        records.append(rec)
+        lua.run(rec.readings)
+        kind, q = model.decide(_trial_fitness(rec.readings, rec.wheels, 1.0))
+        events.append((kind, q, model.candidate.copy()))
+        rows = lua.g.bnjax_state.inputs
+        np.testing.assert_array_equal([[rows[i][s] - 1 for s in range(1, k + 1)] for i in range(1, n + 1)],
+                                      model.candidate)
+        np.testing.assert_array_equal(lua.coupling(), c0)
+    lua.g.destroy()
+    assert draws.calls == model.rand.calls > 0
+    np.testing.assert_array_equal(_command_bits(lua.velocities())[:-1], np.concatenate([r.wheels for r in records])[1:])
+    log = export.read_log(log_path)
+    assert log["event"].tolist() == [e[0] for e in events] and {"accept", "reject"} <= set(log["event"].tolist())
+    np.testing.assert_array_equal(log["q"], [e[1] for e in events])
+    np.testing.assert_array_equal(log["inputs"], np.stack([e[2].ravel() for e in events]))
+    moved = [int(np.sum(e[2] != i0)) for e in events]
+    assert max(moved) > 0, "the case should move links"
+    assert export.compare(log, records).ok
+    st = dict(export.controller_settings(src), inputs=i0)
+    dec = export.check_decisions(log, st)
+    assert dec.ok and dec.trials_checked == trials, dec
+    np.testing.assert_array_equal(export.log_inputs(log, i0, trials * T + 1, n=n, trial_ticks=T),
+                                  np.concatenate([i0[None], log["inputs"].reshape(trials, n, k)]))
+    # broken trial ends: named
+    j = next(i for i, e in enumerate(events) if e[0] == "reject" and e[1] > 0)
+    best = _best_of(events, i0, j)
+    e = np.flatnonzero(events[j][2].ravel() != best.ravel())[0]
+    node, slot = divmod(int(e), k)
+    dup = np.array(log["inputs"], copy=True)
+    dup[j, e] = events[j][2][node, (slot + 1) % k]  # another input of the same node
+    got = export.check_decisions(dict(log, inputs=dup), st)
+    assert got.first_bad_trial == j and f"node {node}'s moved input link (slot {slot}) takes node" in got.reason, got
+    own = np.array(log["inputs"], copy=True)
+    own[j, e] = node
+    got = export.check_decisions(dict(log, inputs=own), st)
+    if node in np.delete(events[j][2][node], slot):
+        assert got.first_bad_trial == j and "already one of its inputs" in got.reason, got
+    elif settings["self_loops"]:  # allowed: nothing wrong at trial j
+        assert got.ok or got.first_bad_trial > j, got
+    else:
+        assert got.first_bad_trial == j and "takes the node itself (self_loops is false)" in got.reason, got
+    many = np.array(log["inputs"], copy=True)
+    rows = many[j].reshape(n, k)
+    same = np.flatnonzero((events[j][2] == best).all(axis=1))
+    for node in same[:events[j][1] + 1]:  # q + 1 more rows change
+        rows[node, 0] = next(v for v in range(n) if v not in rows[node] and v != node)
+    got = export.check_decisions(dict(log, inputs=many), st)
+    assert got.first_bad_trial == j and f"q = {events[j][1]} link moves, but" in got.reason, got
+    moved_c = np.array(log["coupling"], copy=True)
+    moved_c[j, 0] = (moved_c[j, 0] + 1) % n
+    got = export.check_decisions(dict(log, coupling=moved_c), st)
+    assert got.first_bad_trial == j and "mechanism 'structure' keeps the coupling" in got.reason
+    if settings["retest"]:
+        a = next(i for i, e in enumerate(events) if e[0] == "accept")
+        changed = np.array(log["inputs"], copy=True)
+        changed[a, 0] = next(v for v in range(n) if v not in changed[a, :k])
+        got = export.check_decisions(dict(log, inputs=changed), st)
+        assert got.first_bad_trial == a and "an accept with retest goes on with the same inputs and q = 0; logged " \
+            "q = 0 and 1 links changed" in got.reason, got
+
+
+# ----------------------------------------------------------------------------- mechanism inputs_outputs
+class InputsOutputsModel(ProtocolModel):
+    """Mechanism inputs_outputs in plain Python (mechanisms.InputsOutputs' rule, the draws
+    in the order bnjax.export documents): u = rand(0, 2^23 - 1) < p 2^23 moves outputs
+    (`move_outputs`' rule, never onto the best coupling's nodes with exclude_outputs), then
+    sensors move as `ProtocolModel` moves them, never onto the new outputs."""
+
+    def __init__(self, coupling, settings, n, outputs, rand):
+        super().__init__(coupling, settings, n, outputs, rand)
+        self.out = self.best_out = list(outputs)
+        self.moves = 0
+
+    def decide(self, f):
+        accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
+        if accept:
+            self.best, self.best_out, self.best_f = list(self.candidate), list(self.out), f
+        q = 0
+        if not (accept and self.p.retest):
+            self.candidate, out = list(self.best), list(self.best_out)
+            if self.rand(0, 2**23 - 1) < float(np.float32(self.p.p_outputs)) * 2**23:
+                self.moves += 1
+                q = self.rand(1, 2)
+                first = self.rand(1, 2)
+                for j in (first, 3 - first)[:q]:
+                    free = [v for v in range(self.n) if v not in out
+                            and not (self.p.exclude_outputs and v in self.candidate)]
+                    out[j - 1] = free[self.rand(1, len(free)) - 1]
+            self.out = out
+            self.allowed = [v for v in range(self.n) if not (self.p.exclude_outputs and v in out)]
+            q += self.perturb(self.candidate)
+        return ("accept" if accept else "reject"), q
+
+
+@pytest.mark.parametrize("name", ["paper", "authors"])
+def test_inputs_outputs_mode_matches_a_model(name, tmp_path):
+    """Mechanism inputs_outputs (the paper's and the authors' sensor rewiring, each with
+    moving outputs): twelve trials rolled out by bnjax with the coupling and outputs the
+    model chose; the controller, on the same stream, chooses both alike and sends bnjax's
+    commands tick for tick; its log passes `check_decisions`, and an output moved onto a
+    sensor-fed node, a sensor moved onto a new output, and a q that does not add up are
+    named."""
+    n, T, trials = 100, 100, 12
+    settings = dict(PAPER if name == "paper" else AUTHORS, ticks=T, mechanism="inputs_outputs", p_outputs=0.3)
+    net = bn.random_network(jax.random.key(9), n, 0.79)
+    c0 = np.random.default_rng(1).choice(n - 2, 24, replace=False)
+    o0 = [int(v) for v in np.asarray(net.outputs)]
+    log_path = tmp_path / "io.csv"
+    src = export.lua_controller(net, c0, mode="adapt", log_path=str(log_path), **settings)
+    assert 'mechanism = "inputs_outputs",' in src and "p_outputs = 0.30000001192092896," in src
+    draws = Stream(8)
+    model = InputsOutputsModel(c0, settings, n, o0, Stream(8))
+    lua = LuaRobot(src, rand=draws)
+    lua.init()
+    state = robot.init_state(jax.random.key(4), n)
+    records, events = [], []
+    for _ in range(trials):
+        params = robot.make_params(dataclasses.replace(net, outputs=jnp.asarray(model.out, jnp.int32)), ARENA,
+                                   np.array(model.candidate), noise=0.01)
+        state, _, rec = robot.rollout(params, state, T, record=True)
+        rec = jax.tree.map(np.asarray, rec)
+        records.append(rec)
+        lua.run(rec.readings)
+        kind, q = model.decide(_trial_fitness(rec.readings, rec.wheels, 1.0))
+        events.append((kind, q, list(model.candidate), list(model.out)))
+        o = lua.g.bnjax_state.outputs
+        assert [o[1] - 1, o[2] - 1] == model.out
+        np.testing.assert_array_equal(lua.coupling(), model.candidate)
+    lua.g.destroy()
+    assert draws.calls == model.rand.calls and 0 < model.moves < trials
+    np.testing.assert_array_equal(_command_bits(lua.velocities())[:-1], np.concatenate([r.wheels for r in records])[1:])
+    log = export.read_log(log_path)
+    assert log["event"].tolist() == [e[0] for e in events] and {"accept", "reject"} <= set(log["event"].tolist())
+    assert log["q"].tolist() == [e[1] for e in events] and log["outputs"].tolist() == [e[3] for e in events]
+    assert log["coupling"].tolist() == [e[2] for e in events]
+    assert export.compare(log, records).ok
+    st = dict(export.controller_settings(src), outputs=np.array(o0))
+    dec = export.check_decisions(log, st)
+    assert dec.ok and dec.trials_checked == trials, dec
+    # a trial end that moved outputs, and its best coupling and pair
+    j = next(i for i, e in enumerate(events) if e[3] != (events[i - 1][3] if i else o0) and e[0] == "reject")
+    cand, best, best_out, out = list(c0), list(c0), o0, o0
+    for kind, _, c, o in events[:j + 1]:
+        if kind == "accept":
+            best, best_out = cand, out
+        cand, out = c, o
+    moved_out = [i for i in (0, 1) if out[i] != best_out[i]]
+    onto = dict(log, outputs=np.array(log["outputs"], copy=True))
+    onto["outputs"][j, moved_out[0]] = best[0]  # a node the best coupling feeds
+    got = export.check_decisions(onto, st)
+    if settings["exclude_outputs"]:
+        assert got.first_bad_trial == j and "an output moved onto a node the best coupling feeds" in got.reason, got
+    wrong_q = dict(log, q=np.where(np.arange(trials) == j, log["q"] + 3, log["q"]))
+    got = export.check_decisions(wrong_q, st)
+    assert got.first_bad_trial == j and f"q = {events[j][1] + 3} with {len(moved_out)} output moves:" in got.reason
+    if settings["exclude_outputs"]:
+        sensor = next(i for i in range(24) if events[j][2][i] != best[i])
+        bad_c = np.array(log["coupling"], copy=True)
+        bad_c[j, sensor] = out[0]
+        got = export.check_decisions(dict(log, coupling=bad_c), st)
+        assert got.first_bad_trial == j and "not all allowed (exclude_outputs" in got.reason, got

@@ -427,3 +427,47 @@ def test_a_run_that_moves_its_outputs_exports_and_replays_in_closed_loop(tmp_pat
     assert export.check_decisions(bad, dict(st, outputs=np.array([99, 98]))).ok
     got = export.check_decisions(bad, dict(st, outputs=np.array([99, 98]), exclude_coupled=True))
     assert got.first_bad_trial == 1 and "an output moved onto a sensor-fed node (exclude_coupled)" in got.reason
+
+
+@pytest.mark.parametrize("mechanism, preset, bias, replica, parts_at", [("structure", "paper", 0.5, 0, 407),
+                                                                       ("inputs_outputs", "authors", 0.79, 2, 809)])
+def test_a_run_that_rewires_links_or_moves_outputs_with_its_sensors_exports_and_replays(mechanism, preset, bias,
+                                                                                      replica, parts_at, tmp_path):
+    """The same for `mechanism.name = "structure"` (the controller moves input links of the
+    network and logs every node's links at each trial end) and "inputs_outputs" (sensors,
+    and with probability p_outputs the outputs first; both logged): import-log replays
+    with what the log names and agrees tick for tick, with every trial end following the
+    protocol; a replay that kept the exported links (outputs) parts from the log (at
+    `parts_at`: the first tick whose course the stand-in's draws of seed 0 change; many
+    lives here stall against a wall after the first trial, where no move changes them),
+    and a tampered trial end is named."""
+    from bnjax import export
+
+    c = tmp_path / "m.toml"
+    c.write_text(FUNCTIONS_CONFIG.replace('name = "functions"', f'name = "{mechanism}"\np_outputs = 0.7')
+                 .replace('preset = "authors"', f'preset = "{preset}"').replace("bias = 0.79", f"bias = {bias}"))
+    r = bnjax("run", str(c), "--out", str(tmp_path / "run"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    r = bnjax("export", str(tmp_path / "run"), "--replica", str(replica), "--out", str(tmp_path / "x"), "--mode",
+              "adapt", "--noise", "0")
+    assert r.returncode == 0, r.stderr
+    d = tmp_path / "x" / f"row{replica}"
+    st = export.controller_settings((d / export.CONTROLLER_FILE).read_text())
+    assert st["mechanism"] == mechanism
+    assert (st["self_loops"] is False) if mechanism == "structure" else (st["p_outputs"] == float(np.float32(0.7)))
+    assert f"adapting online as in bnjax (mechanism `{mechanism}`)" in (d / export.README_FILE).read_text()
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    check_export_script().stand_in(d, 2000, logs)
+    log = export.read_log(logs / export.LOG_FILE)
+    cmp = export.import_log(d, logs / export.LOG_FILE)
+    assert cmp.ok and cmp.ticks_compared == 2000 and cmp.decisions.trials_checked == 5, cmp.summary()
+    rp = export.ExportReplay.of(d)
+    couplings = export.log_couplings(log, np.asarray(rp.params.coupling), 2001, n=100, trial_ticks=400)
+    stale = export.compare(log, [rp.run(400, c)[0] for c in couplings])  # the exported links / outputs throughout
+    assert not stale.ok and stale.first_divergent_tick == parts_at, stale.summary()
+    part = "inputs" if mechanism == "structure" else "outputs"
+    j = int(np.flatnonzero((log["q"] > 0) & (log["event"] == "reject"))[0])
+    bad = dict(log, q=np.where(np.arange(len(log["q"])) == j, 7 if mechanism == "structure" else 9, log["q"]))
+    got = export.check_decisions(bad, dict(st, **{part: np.asarray(getattr(rp.params.network, part))}))
+    assert got.first_bad_trial == j and "outside q_min..q_max = 1..6" in got.reason, got

@@ -459,12 +459,13 @@ def test_an_arena_that_goes_on_adapting_is_replayed_robot_by_robot(swarm_run, tm
     assert "robot 2: 180 ticks compared" in cmp.summary() and "trial 0 breaks the controller's protocol" in cmp.summary()
 
 
-def test_an_arena_that_flips_truth_tables_is_replayed_with_each_robot_s_tables(tmp_path):
-    """Mechanism functions in a shared arena, exported with --mode adapt: in closed loop
-    every robot's trial ends follow the protocol and import-log agrees on every tick of
-    every robot, replaying each trial with each robot's logged tables; the same replay
-    with robots 0 and 1's tables swapped parts from the logs (the tables reach their own
-    robot)."""
+@pytest.mark.parametrize("mechanism", ["functions", "structure"])
+def test_an_arena_that_flips_tables_or_moves_links_is_replayed_with_each_robot_s_own(mechanism, tmp_path):
+    """Mechanism functions (structure) in a shared arena, exported with --mode adapt: in
+    closed loop every robot's trial ends follow the protocol and import-log agrees on
+    every tick of every robot, replaying each trial with each robot's logged tables
+    (links); the same replay with two robots' tables (links) swapped parts from both
+    their logs (what a robot's log names reaches that robot)."""
     pytest.importorskip("lupa")
     from bnjax import export
 
@@ -474,7 +475,7 @@ def test_an_arena_that_flips_truth_tables_is_replayed_with_each_robot_s_tables(t
 
     config = tomllib.loads(SWARM.format(network="own"))  # in-process (the CLI's run and export are tested above)
     config["robot"]["count"], config["experiment"]["replicas"], config["protocol"]["trials"] = 3, 1, 5
-    config["mechanism"] = {"name": "functions"}
+    config["mechanism"] = {"name": mechanism}
     finished_run(config, tmp_path / "run")
     d, = export.export_run(tmp_path / "run", [0], tmp_path / "x", mode="adapt", noise=0.0)
     assert d.name == "arena0-2"
@@ -484,13 +485,21 @@ def test_an_arena_that_flips_truth_tables_is_replayed_with_each_robot_s_tables(t
     cmp = export.import_log(d, logs)
     assert cmp.ok and all(c.decisions.trials_checked == 5 for c in cmp.robots), cmp.summary()
     read = [export.read_log(logs / f"bn_log_{j}.csv") for j in range(3)]
-    assert all(lg["tables"].shape == (5, 40 * 8) for lg in read)
     rp = export.ExportReplay.of(d)
-    from bnjax.network import unpack_tables
+    if mechanism == "functions":
+        from bnjax.network import unpack_tables
 
-    own = unpack_tables(np.asarray(rp.params.network.tables), 3).astype(np.uint8)  # [3, 40, 8]
-    parts = [rp.run(60, tables=own[[1, 0, 2]] if t == 0 else None) for t in range(5)]  # the 60-tick compile again
-    assert [export.compare(lg, [p[j] for p in parts]).ok for j, lg in enumerate(read)][:2] == [False, False]
+        assert all(lg["tables"].shape == (5, 40 * 8) for lg in read)
+        own = unpack_tables(np.asarray(rp.params.network.tables), 3).astype(np.uint8)  # [3, 40, 8]
+        swap, pair = {"tables": own[[1, 0, 2]]}, [0, 1]
+    else:
+        assert all(lg["inputs"].shape == (5, 40 * 3) for lg in read)
+        own = np.asarray(rp.params.network.inputs)  # [3, 40, 3]
+        assert any((lg["inputs"][0] != own[j].ravel()).any() for j, lg in enumerate(read))
+        # robot 1's wheels follow none of the three networks' links here: swap 0 and 2
+        swap, pair = {"inputs": own[[2, 1, 0]]}, [0, 2]
+    parts = [rp.run(60, **(swap if t == 0 else {})) for t in range(5)]  # the 60-tick compile again
+    assert [export.compare(read[j], [p[j] for p in parts]).ok for j in pair] == [False, False]
 
 
 def test_an_arena_export_is_never_overwritten_by_another(swarm_run, tmp_path):
