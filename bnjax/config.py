@@ -136,7 +136,7 @@ FIELDS: dict[str, Field] = {
     "protocol.trials": Field(int, 120, lo=1, hi=10_000_000, doc="trials (adaptation epochs) in a life"),
     "protocol.ticks": Field(int, 1200, lo=1, hi=10_000_000, doc="ticks per trial (10 ticks = 1 s)"),
     "protocol.acceptance": Field(str, "greater", choices=ACCEPTANCES, doc="keep a candidate if fitness > best, >= best, or by simulated annealing"),
-    "protocol.retest": Field(bool, False, doc="after an acceptance the next trial tests the same genome again"),
+    "protocol.retest": Field(bool, False, doc="after an acceptance that improves on the best (f > best) the next trial tests the same genome again"),
     "protocol.initial_best": Field(float, -math.inf, traced=True, doc="best fitness before trial 1 (-inf: trial 1 always accepted)"),
     "protocol.temperature": Field(float, 0.01, traced=True, lo=0.0, hi=1e6, doc="anneal: initial temperature T0 (fitness units)"),
     "protocol.schedule": Field(str, "constant", choices=SCHEDULES, doc="anneal: optax schedule of the temperature over epochs"),

@@ -101,7 +101,8 @@ rand(0, 2^23 - 1), and if u < p_outputs 2^23 (p_outputs rounded to float32, so t
 outputs move with exactly the probability of bnjax's float32 uniform draw) the outputs
 move as for mechanism "outputs" (never onto a node the best coupling feeds, with
 exclude_outputs); then the sensors move as for "inputs", never onto the new outputs with
-exclude_outputs; q counts both. Nothing is drawn after an accepted trial with retest.
+exclude_outputs; q counts both. Nothing is drawn after an accepted trial that improved
+on the best (f > best) with retest.
 """
 
 from __future__ import annotations
@@ -511,7 +512,9 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         ("distinct_uncoupled" or "with_replacement", bnjax's `mechanisms.rewire_sensors`;
         the draws are the module doc's).
       acceptance: "greater" (f > best) or "greater_equal" (f >= best).
-      retest: after an acceptance the next trial tests the same coupling again.
+      retest: after an acceptance that improves on the best (f > best; an accepted tie
+        of "greater_equal" does not), the next trial tests the same coupling again, as
+        `adaptation.decide` does.
       best_fitness: the best trial fitness so far (the protocol's initial best, -inf or
         0, at a life's start). best_coupling: the best coupling so far (default `coupling`).
       `adapt_settings(protocol)` gives ticks .. retest from a protocol object.
@@ -722,9 +725,9 @@ _FUNCTIONS_LINES = {
         "end\n\n"
         "-- The end of a trial (its last step's fitness included): decide, and return the event.",
     "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
-    "  if not (accept and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+    "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
         "  if accept then\n    best_tt = copy(TT)\n    best_f = tf\n  end\n  local q = 0\n"
-        "  if not (accept and B.retest) then\n    TT = copy(best_tt)\n    q = flip_tables(TT)\n  end",
+        "  if not (improved and B.retest) then\n    TT = copy(best_tt)\n    q = flip_tables(TT)\n  end",
     "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
         "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
         "  bnjax_state.tables = TT",
@@ -775,9 +778,9 @@ _OUTPUTS_LINES = {
         "end\n\n"
         "-- The end of a trial (its last step's fitness included): decide, and return the event.",
     "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
-    "  if not (accept and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+    "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
         "  if accept then\n    best_out = {OUT_L, OUT_R}\n    best_f = tf\n  end\n  local q = 0\n"
-        "  if not (accept and B.retest) then\n    OUT_L, OUT_R = best_out[1], best_out[2]\n    q = move_outputs()\n"
+        "  if not (improved and B.retest) then\n    OUT_L, OUT_R = best_out[1], best_out[2]\n    q = move_outputs()\n"
         "  end",
     "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
         "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
@@ -840,9 +843,9 @@ _STRUCTURE_LINES = {
         "end\n\n"
         "-- The end of a trial (its last step's fitness included): decide, and return the event.",
     "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
-    "  if not (accept and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+    "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
         "  if accept then\n    best_inp = copy_rows(INP)\n    best_f = tf\n  end\n  local q = 0\n"
-        "  if not (accept and B.retest) then\n    INP = copy_rows(best_inp)\n    q = move_links(INP)\n"
+        "  if not (improved and B.retest) then\n    INP = copy_rows(best_inp)\n    q = move_links(INP)\n"
         "    load_inputs()\n  end",
     "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
         "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
@@ -916,10 +919,10 @@ _INPUTS_OUTPUTS_LINES = {
         "end\n\n"
         "-- The end of a trial (its last step's fitness included): decide, and return the event.",
     "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
-    "  if not (accept and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+    "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
         "  if accept then\n    best = copy(cand)\n    best_out = {OUT_L, OUT_R}\n    best_f = tf\n  end\n"
         "  local q = 0\n"
-        "  if not (accept and B.retest) then\n    cand = copy(best)\n    OUT_L, OUT_R = best_out[1], best_out[2]\n"
+        "  if not (improved and B.retest) then\n    cand = copy(best)\n    OUT_L, OUT_R = best_out[1], best_out[2]\n"
         "    -- u uniform on 0 .. 2^23 - 1: the outputs move with bnjax's probability P(float32 uniform < p_outputs)\n"
         "    if rand_int(0, 8388607) < B.p_outputs * 8388608 then q = move_outputs(cand) end\n"
         "    set_allowed()\n    q = q + perturb(cand)\n  end",
@@ -1175,12 +1178,15 @@ local function end_trial()
   end
   local accept
   if B.acceptance == "greater" then accept = tf > best_f else accept = tf >= best_f end
+  -- retest follows an improvement only (bnjax's adaptation.decide, the released controller's
+  -- efv > best_efv branch): an accepted tie goes on with a new candidate
+  local improved = tf > best_f
   if accept then
     best = copy(cand)
     best_f = tf
   end
   local q = 0
-  if not (accept and B.retest) then
+  if not (improved and B.retest) then
     cand = copy(best)
     q = perturb(cand)
   end
@@ -1969,7 +1975,8 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
       - the trial's fitness is the mean of its T steps' f, summed in step order;
       - the decision: accept iff that fitness > the best so far ("greater"; >= for
         "greater_equal"); the logged best is the new best;
-      - the next candidate: after an accept with retest, the same coupling and q = 0;
+      - the next candidate: after an accept that improved on the best (f > best) with
+        retest, the same coupling and q = 0 ("an accept with retest" below);
         otherwise q_min <= q <= q_max and the candidate is the best coupling with sensors
         moved to allowed nodes (every node, or all but the two outputs with
         exclude_outputs): "distinct_uncoupled" moves exactly q sensors, each to a node no
@@ -2025,6 +2032,7 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
         if got != tf:
             return bad(f"its logged fitness {got!r} is not the mean of its {T} steps' f, {tf!r}")
         accept = tf > best_f if greater else tf >= best_f
+        improved = tf > best_f  # retest follows an improvement only (an accepted tie goes on with a new candidate)
         event = str(log["event"][j])
         if event != ("accept" if accept else "reject"):
             rel = (">" if greater else ">=") if accept else ("<=" if greater else "<")
@@ -2044,7 +2052,7 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
                 return bad(f"mechanism {mechanism!r} keeps the coupling, and {int(np.sum(new != cand))} sensors moved")
         elif ((new < 0) | (new >= allowed.size)).any():
             return bad(f"its coupling {new.tolist()} holds nodes outside 0..{allowed.size - 1}")
-        if accept and settings["retest"]:
+        if improved and settings["retest"]:
             moved = [f"{int(np.sum(new != cand))} sensors moved"] if not keeps else []
             if part:
                 moved.append(f"{int(np.sum(new_g != cand_g))} {_CHANGED[part]}")

@@ -40,8 +40,10 @@ def stand_in(d: Path, ticks: int, log_dir: Path, seed: int = 0) -> dict:
     chose at the previous trial's end.
     The draws are the stand-in's own, fixed by `seed`: a math.random controller's Lua state
     gets math.randomseed(seed + robot) before init() (under Lua 5.3 that seeds the C
-    library's one generator, which the robots then share, as in ARGoS; unseeded it would
-    go on from wherever earlier Lua in this process left it), and a `--random argos`
+    library's one generator, which the robots then share, as in ARGoS, so the last robot's
+    seed is the one in force; unseeded it would go on from wherever earlier Lua in this
+    process left it; glibc's srandom takes 0 as 1, so for one robot seeds 0 and 1 draw
+    alike), and a `--random argos`
     controller's robot.random.uniform_int(lo, hi) is Python's
     random.Random("<seed>/<argos_seed>/<robot>") giving lo .. hi - 1, not ARGoS's
     generator. Returns export.json's record."""

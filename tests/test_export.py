@@ -303,10 +303,11 @@ class ProtocolModel:
 
     def decide(self, f):
         accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
+        improved = f > self.best_f  # retest follows an improvement only (adaptation.decide)
         if accept:
             self.best, self.best_f = list(self.candidate), f
         q = 0
-        if not (accept and self.p.retest):
+        if not (improved and self.p.retest):
             self.candidate = list(self.best)
             q = self.perturb(self.candidate)
         return ("accept" if accept else "reject"), q
@@ -378,6 +379,31 @@ def test_adapt_mode_matches_protocol_model(name, tmp_path):
     assert rep.ok and rep.max_pose_diff is None, rep.summary()
     dec = export.check_decisions(log, export.controller_settings(src))
     assert dec.ok and dec.trials_checked == trials and dec.accepted == [e[0] for e in events].count("accept"), dec
+
+
+def test_an_accepted_tie_is_not_retested(tmp_path):
+    """With retest and acceptance greater_equal, a trial that ties the best (0 against a
+    best of 0: every reading 1, so 1 - p_max = 0) is accepted and followed by a new
+    candidate, not a retest, as bnjax's `adaptation.decide` does
+    (tests/test_adaptation.py::test_retest_follows_improvements_only): a robot scoring 0
+    would otherwise retest one coupling for the rest of its life. `check_decisions` holds
+    the controller to it."""
+    net = bn.random_network(jax.random.key(2), 100, 0.5)
+    log_path = tmp_path / "ties.csv"
+    settings = dict(PAPER, ticks=5, acceptance="greater_equal", retest=True, best_fitness=0.0)
+    src = export.lua_controller(net, np.arange(24), mode="adapt", log_path=str(log_path), **settings)
+    lua = LuaRobot(src, rand=Stream(3))
+    lua.init()
+    lua.run(np.ones((20, 24)))
+    lua.g.destroy()
+    log = export.read_log(log_path)
+    assert log["event"].tolist() == ["accept"] * 4 and (log["trial_fitness"] == 0).all()
+    assert (log["q"] > 0).all() and len({tuple(c) for c in log["coupling"]}) == 4
+    st = export.controller_settings(src)
+    assert export.check_decisions(log, st).ok
+    retested = dict(log, q=np.zeros(4, np.int64), coupling=np.tile(np.arange(24), (4, 1)))
+    got = export.check_decisions(retested, st)
+    assert got.first_bad_trial == 0 and got.reason == "q = 0, outside q_min..q_max = 1..6", got
 
 
 def test_adapt_uses_math_random_by_default():
@@ -1080,10 +1106,11 @@ class FlipModel:
 
     def decide(self, f):
         accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
+        improved = f > self.best_f  # retest follows an improvement only (adaptation.decide)
         if accept:
             self.best, self.best_f = self.candidate.copy(), f
         q = 0
-        if not (accept and self.p.retest):
+        if not (improved and self.p.retest):
             self.candidate = self.best.copy()
             q = self.rand(self.p.q_min, self.p.q_max)
             n, w = self.candidate.shape
@@ -1253,10 +1280,11 @@ class LinkModel:
 
     def decide(self, f):
         accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
+        improved = f > self.best_f  # retest follows an improvement only (adaptation.decide)
         if accept:
             self.best, self.best_f = self.candidate.copy(), f
         q = 0
-        if not (accept and self.p.retest):
+        if not (improved and self.p.retest):
             self.candidate = self.best.copy()
             q = self.rand(self.p.q_min, self.p.q_max)
             n, k = self.candidate.shape
@@ -1379,10 +1407,11 @@ class InputsOutputsModel(ProtocolModel):
 
     def decide(self, f):
         accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
+        improved = f > self.best_f  # retest follows an improvement only (adaptation.decide)
         if accept:
             self.best, self.best_out, self.best_f = list(self.candidate), list(self.out), f
         q = 0
-        if not (accept and self.p.retest):
+        if not (improved and self.p.retest):
             self.candidate, out = list(self.best), list(self.best_out)
             if self.rand(0, 2**23 - 1) < float(np.float32(self.p.p_outputs)) * 2**23:
                 self.moves += 1

@@ -442,12 +442,15 @@ local function end_trial()
   end
   local accept
   if B.acceptance == "greater" then accept = tf > best_f else accept = tf >= best_f end
+  -- retest follows an improvement only (bnjax's adaptation.decide, the released controller's
+  -- efv > best_efv branch): an accepted tie goes on with a new candidate
+  local improved = tf > best_f
   if accept then
     best = copy(cand)
     best_f = tf
   end
   local q = 0
-  if not (accept and B.retest) then
+  if not (improved and B.retest) then
     cand = copy(best)
     q = perturb(cand)
   end
