@@ -83,7 +83,9 @@ Log format (CSV, one header block then one row per control step; `read_log` pars
   (slot 1 first, the x1 of its table entry), then node 2's, ..., 0-based, space separated.
 
 Random draws of mode "adapt", in this order, each `rand(lo, hi)` an integer uniform in
-[lo, hi] (`math.random(lo, hi)`, or the global `bnjax_random(lo, hi)` when set):
+[lo, hi] (`math.random(lo, hi)`, or the global `bnjax_random(lo, hi)` when set): with
+acceptance "anneal", a worse trial (f < best) at a temperature T > 0 first draws
+u = rand(0, 2^23 - 1) and is accepted if u < exp((f - best) / T) 2^23; then
 q = rand(q_min, q_max); then "distinct_uncoupled": for j = 1..q: k = rand(j, 24), swap
 positions j and k of a sensor list that starts 1..24 (partial Fisher-Yates), sensor =
 list[j], node = the rand(1, m)-th of the m allowed nodes not coupled now, in increasing
@@ -151,7 +153,9 @@ NUM_SENSORS = FOOTBOT.num_sensors
 
 _MODES = ("fixed", "adapt")
 _PERTURBATIONS = ("distinct_uncoupled", "with_replacement")
-_ACCEPTANCES = ("greater", "greater_equal")
+_ACCEPTANCES = ("greater", "greater_equal", "anneal")
+#: The annealing temperature's schedules (bnjax.acceptance, optax's).
+_SCHEDULES = ("constant", "exponential", "cosine", "linear")
 #: Where a mode adapt controller draws from (`lua_controller(random=)`).
 RANDOM_SOURCES = ("math", "argos")
 #: What a mode adapt controller perturbs (`lua_controller(mechanism=)`; bnjax.mechanisms' names).
@@ -459,10 +463,13 @@ def adapt_settings(protocol) -> dict:
     `Outputs`, its exclude_coupled and mechanism = "outputs"; for `Structure` (link
     rewiring), its q_min, q_max, self_loops and mechanism = "structure"; for
     `InputsOutputs`, the sensor-rewiring fields, p_outputs and mechanism =
-    "inputs_outputs".
+    "inputs_outputs". Annealed acceptance (rule "anneal") adds its schedule, schedule_steps
+    and schedule_rate; the robot's temperature T0 and the epochs done are the run's, not
+    the protocol's (`export_run` adds them).
     Raises:
       ValueError for what the Lua controller does not implement (a mechanism of the user's
-      own without sensor rewiring's fields; annealed acceptance), naming the field.
+      own without sensor rewiring's fields; an acceptance rule other than bnjax's), naming
+      the field.
     """
     mech = getattr(protocol, "mechanism", protocol)
     acc = getattr(protocol, "acceptance", "greater")
@@ -470,6 +477,12 @@ def adapt_settings(protocol) -> dict:
     if rule not in _ACCEPTANCES:
         raise ValueError(f"protocol.acceptance = {rule!r}: the Lua controller implements {list(_ACCEPTANCES)}")
     common = {"ticks": int(protocol.ticks), "acceptance": rule, "retest": bool(protocol.retest)}
+    if rule == "anneal":
+        missing = [f for f in ("schedule", "steps", "rate") if not hasattr(acc, f)]
+        if missing:
+            raise ValueError(f"protocol.acceptance = {acc!r}: annealing needs its schedule, steps and rate "
+                             f"(bnjax.acceptance.Acceptance); missing {', '.join(missing)}")
+        common.update(schedule=str(acc.schedule), schedule_steps=int(acc.steps), schedule_rate=float(acc.rate))
     if type(mech).__name__ == "Functions":
         return {**common, "mechanism": "functions", "q_min": int(mech.q_min), "q_max": int(mech.q_max)}
     if type(mech).__name__ == "Outputs":
@@ -496,7 +509,9 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
                    threshold: float = FOOTBOT.threshold, wheel_speed: float = FOOTBOT.wheel_speed,
                    log_path: str | None = None, log_poses: bool = False, seed: int | None = None,
                    random: str = "math", mechanism: str = "inputs", exclude_coupled: bool = True,
-                   self_loops: bool = False, p_outputs: float = 0.5, check_angles: bool = True) -> str:
+                   self_loops: bool = False, p_outputs: float = 0.5, temperature: float = 0.0,
+                   schedule: str = "constant", schedule_steps: int = 1200, schedule_rate: float = 0.5,
+                   epoch0: int = 0, check_angles: bool = True) -> str:
     """The Lua controller (ARGoS 3 `lua_controller`, Lua 5.1 to 5.4) of one robot.
 
     Args:
@@ -511,7 +526,14 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
       perturbation, q_min, q_max, exclude_outputs: the sensor rewiring of mode adapt
         ("distinct_uncoupled" or "with_replacement", bnjax's `mechanisms.rewire_sensors`;
         the draws are the module doc's).
-      acceptance: "greater" (f > best) or "greater_equal" (f >= best).
+      acceptance: "greater" (f > best), "greater_equal" (f >= best) or "anneal"
+        (bnjax.acceptance's simulated annealing: f >= best, or a worse trial with
+        probability exp((f - best) / T), T = the optax `schedule` ("constant",
+        "exponential", "cosine", "linear") from `temperature` T0 with `schedule_steps`
+        and `schedule_rate`, at epoch `epoch0` + the trials this controller has decided;
+        computed in double; the uniform draw is an integer below p 2^23, bnjax's float32
+        uniform's 2^23 steps). An "anneal" controller goes on from the run's `epoch0`
+        epochs, as its best so far does.
       retest: after an acceptance that improves on the best (f > best; an accepted tie
         of "greater_equal" does not), the next trial tests the same coupling again, as
         `adaptation.decide` does.
@@ -588,6 +610,19 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         raise ValueError(f"perturbation = {perturbation!r}; allowed: {list(_PERTURBATIONS)}")
     if acceptance not in _ACCEPTANCES:
         raise ValueError(f"acceptance = {acceptance!r}; allowed: {list(_ACCEPTANCES)}")
+    if acceptance == "anneal":
+        if not (isinstance(temperature, (int, float, np.floating)) and math.isfinite(float(temperature))
+                and temperature >= 0):
+            raise ValueError(f"temperature = {temperature!r}: the annealing temperature T0 must be a finite number "
+                             ">= 0")
+        if schedule not in _SCHEDULES:
+            raise ValueError(f"schedule = {schedule!r}; allowed: {list(_SCHEDULES)}")
+        if isinstance(schedule_steps, bool) or not isinstance(schedule_steps, (int, np.integer)) or schedule_steps < 1:
+            raise ValueError(f"schedule_steps = {schedule_steps!r}: must be an integer >= 1")
+        if not (isinstance(schedule_rate, (int, float, np.floating)) and 0.0 <= float(schedule_rate) <= 1.0):
+            raise ValueError(f"schedule_rate = {schedule_rate!r}: must lie in [0, 1]")
+        if isinstance(epoch0, bool) or not isinstance(epoch0, (int, np.integer)) or epoch0 < 0:
+            raise ValueError(f"epoch0 = {epoch0!r}: the epochs done before must be an integer >= 0")
     if not (isinstance(q_min, (int, np.integer)) and isinstance(q_max, (int, np.integer)) and 0 <= q_min <= q_max):
         raise ValueError(f"q_min, q_max = {q_min!r}, {q_max!r}: need integers 0 <= q_min <= q_max")
     if mechanism not in MECHANISMS:
@@ -628,6 +663,10 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         fields["self_loops"] = "true" if self_loops else "false"
     if mechanism == "inputs_outputs":  # rounded as bnjax compares it with its float32 uniform draw
         fields["p_outputs"] = _lua_num(float(np.float32(p_outputs)))
+    if acceptance == "anneal":  # T0 and the rate as bnjax holds them (float32)
+        fields.update(temperature=_lua_num(float(np.float32(temperature))), schedule=_lua_str(schedule),
+                      schedule_steps=str(int(schedule_steps)), schedule_rate=_lua_num(float(np.float32(schedule_rate))),
+                      epoch0=str(int(epoch0)))
     lines = ["BNJAX = {"]
     lines += [f"  {k} = {v}," for k, v in fields.items()]
     lines.append(f"  outputs = {_lua_list(outputs + 1)},  -- left, right wheel (1-based)")
@@ -639,7 +678,7 @@ def lua_controller(network, coupling, nodes0=None, *, dual: bool = False, mode: 
         f"{2**j} x{j + 1}" if j else "x1" for j in range(k))
     lines.append(f"  tables = {_lua_rows(tables)},  -- entry {entry}")
     lines.append("}")
-    return _lua_template(k, random, mechanism).replace("--@DATA@--", "\n".join(lines))
+    return _lua_template(k, random, mechanism, acceptance).replace("--@DATA@--", "\n".join(lines))
 
 
 #: The k = 3 template's lines that `_lua_template` rewrites for another k (every exported
@@ -940,12 +979,69 @@ _INPUTS_OUTPUTS_LINES = {
 }
 
 
-def _lua_template(k: int, random: str = "math", mechanism: str = "inputs") -> str:
+#: The template's lines that `_lua_template` rewrites for acceptance = "anneal" (a greedy
+#: controller stays as it was): bnjax.acceptance's simulated annealing, its temperature the
+#: optax schedule at the epochs done (the run's `epoch0`, then this controller's trials).
+_ANNEAL_LINES = {
+    '    check_choice("acceptance", B.acceptance, {"greater", "greater_equal"})':
+        '    check_choice("acceptance", B.acceptance, {"greater", "greater_equal", "anneal"})\n'
+        '    if B.acceptance == "anneal" then\n'
+        '      check_choice("schedule", B.schedule, {"constant", "exponential", "cosine", "linear"})\n'
+        '      if not is_num(B.temperature) or B.temperature < 0 or B.temperature == huge then\n'
+        '        fail("temperature = " .. tostring(B.temperature) .. ": must be a finite number >= 0")\n'
+        '      end\n'
+        '      if not is_int(B.schedule_steps) or B.schedule_steps < 1 then\n'
+        '        fail("schedule_steps = " .. tostring(B.schedule_steps) .. ": must be an integer >= 1")\n'
+        '      end\n'
+        '      if not is_num(B.schedule_rate) or B.schedule_rate < 0 or B.schedule_rate > 1 then\n'
+        '        fail("schedule_rate = " .. tostring(B.schedule_rate) .. ": must lie in [0, 1]")\n'
+        '      end\n'
+        '      if not is_int(B.epoch0) or B.epoch0 < 0 then\n'
+        '        fail("epoch0 = " .. tostring(B.epoch0) .. ": must be an integer >= 0")\n'
+        '      end\n'
+        '    end',
+    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
+        "-- The annealing temperature after e decided trials: optax's schedule (constant; exponential\n"
+        "-- T0 rate^(e / steps), constant for rate 0; cosine from T0 to rate T0 over steps; linear from\n"
+        "-- T0 to rate T0 over steps), in double.\n"
+        "local function temperature(e)\n"
+        "  local t0, s, r = B.temperature, B.schedule_steps, B.schedule_rate\n"
+        '  if B.schedule == "exponential" then\n'
+        "    if r == 0 or e <= 0 then return t0 end\n"
+        "    return t0 * r ^ (e / s)\n"
+        "  end\n"
+        "  local c = e < s and e or s\n"
+        '  if B.schedule == "cosine" then return t0 * ((1 - r) * (0.5 * (1 + math.cos(PI * c / s))) + r) end\n'
+        '  if B.schedule == "linear" then return (t0 - t0 * r) * (1 - c / s) + t0 * r end\n'
+        "  return t0\n"
+        "end\n\n"
+        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
+    '  if B.acceptance == "greater" then accept = tf > best_f else accept = tf >= best_f end':
+        '  if B.acceptance == "greater" then\n'
+        "    accept = tf > best_f\n"
+        '  elseif B.acceptance == "greater_equal" then\n'
+        "    accept = tf >= best_f\n"
+        "  else\n"
+        "    -- anneal: T after the epochs decided before (the run's, then this controller's); a worse\n"
+        "    -- trial is accepted with probability exp((f - best) / T), the uniform draw in the 2^23\n"
+        "    -- steps of bnjax's float32 one\n"
+        "    local t = temperature(B.epoch0 + trial - 1)\n"
+        "    bnjax_state.temperature = t\n"
+        "    accept = tf >= best_f\n"
+        "    if not accept then\n"
+        "      local d = tf - best_f\n"
+        "      accept = t > 0 and d > -huge and rand_int(0, 8388607) < math.exp(d / t) * 8388608\n"
+        "    end\n"
+        "  end",
+}
+
+
+def _lua_template(k: int, random: str = "math", mechanism: str = "inputs", acceptance: str = "greater") -> str:
     """The controller template for k inputs per node, the random source and the
     mechanism: the k = 3, math.random, inputs one itself, or with `_K3_LINES`,
     `_ARGOS_RANDOM_LINES` and one mechanism's lines (`_FUNCTIONS_LINES`, `_OUTPUTS_LINES`,
-    `_STRUCTURE_LINES`, `_INPUTS_OUTPUTS_LINES`) rewritten (each must be found, so a template
-    edit cannot skip one)."""
+    `_STRUCTURE_LINES`, `_INPUTS_OUTPUTS_LINES`) and `_ANNEAL_LINES` rewritten (each must be
+    found, so a template edit cannot skip one)."""
     t = _LUA_TEMPLATE
     if k != 3:
         t = _rewrite(t, _K3_LINES, {"@K@": str(k), "@W@": str(2**k)})
@@ -959,6 +1055,8 @@ def _lua_template(k: int, random: str = "math", mechanism: str = "inputs") -> st
         t = _rewrite(t, _STRUCTURE_LINES, {"@LOAD@": _STRUCTURE_LOAD.get(k, _STRUCTURE_LOAD[None])})
     elif mechanism == "inputs_outputs":
         t = _rewrite(t, _INPUTS_OUTPUTS_LINES, {})
+    if acceptance == "anneal":
+        t = _rewrite(t, _ANNEAL_LINES, {})
     return t
 
 
@@ -1968,13 +2066,32 @@ def _inputs_outputs_problem(q, best, new, best_out, new_out, settings) -> str | 
     return None if problem is None else f"q = {q} with {qo} output moves: {problem}"
 
 
+def anneal_temperature(settings: dict, epoch: int) -> float:
+    """An "anneal" controller's temperature after `epoch` decided trials, in double, as
+    its Lua computes it: optax's schedule `settings["schedule"]` from T0 =
+    settings["temperature"] with schedule_steps and schedule_rate (bnjax.acceptance)."""
+    t0, s, r, e = (float(settings["temperature"]), int(settings["schedule_steps"]),
+                   float(settings["schedule_rate"]), int(epoch))
+    if settings["schedule"] == "exponential":
+        return t0 if r == 0 or e <= 0 else t0 * r ** (e / s)
+    c = min(e, s)
+    if settings["schedule"] == "cosine":
+        return t0 * ((1 - r) * (0.5 * (1 + math.cos(math.pi * c / s))) + r)
+    if settings["schedule"] == "linear":
+        return (t0 - t0 * r) * (1 - c / s) + t0 * r
+    return t0
+
+
 def check_decisions(log: dict, settings: dict) -> DecisionCheck:
     """Check every trial end of a mode adapt log against the protocol of its controller
     (`controller_settings`), on the log's own numbers, in double as the controller
     computes them:
       - the trial's fitness is the mean of its T steps' f, summed in step order;
       - the decision: accept iff that fitness > the best so far ("greater"; >= for
-        "greater_equal"); the logged best is the new best;
+        "greater_equal"); "anneal": accept a fitness >= the best, and a worse one only
+        where its probability exp((f - best) / T) at the schedule's T
+        (`anneal_temperature`) is not 0 (whether the draw fell below it is ARGoS's);
+        the logged best is the new best;
       - the next candidate: after an accept that improved on the best (f > best) with
         retest, the same coupling and q = 0 ("an accept with retest" below);
         otherwise q_min <= q <= q_max and the candidate is the best coupling with sensors
@@ -2008,6 +2125,7 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
     if settings["exclude_outputs"]:
         allowed[np.asarray(settings["outputs"])] = False
     greater = settings["acceptance"] == "greater"
+    anneal = settings["acceptance"] == "anneal"  # accepts f >= best, and a worse trial by chance
     best_f, best = float(settings["best_fitness"]), np.asarray(settings["best_coupling"])
     cand = np.asarray(settings["coupling"])
     mechanism = settings.get("mechanism", "inputs")
@@ -2034,6 +2152,15 @@ def check_decisions(log: dict, settings: dict) -> DecisionCheck:
         accept = tf > best_f if greater else tf >= best_f
         improved = tf > best_f  # retest follows an improvement only (an accepted tie goes on with a new candidate)
         event = str(log["event"][j])
+        if anneal and not accept:  # a worse trial: accepted with probability exp((f - best) / T), maybe 0
+            t = anneal_temperature(settings, int(settings["epoch0"]) + j)
+            d = tf - best_f
+            possible = t > 0 and math.isfinite(d) and math.exp(d / t) * 2**23 > 0
+            if event == "accept" and possible:
+                accept = True
+            elif event == "accept":
+                return bad(f"logged 'accept' for a worse trial (fitness {tf!r} < the best so far {best_f!r}) that "
+                           f"annealing at T = {t!r} accepts with probability 0")
         if event != ("accept" if accept else "reject"):
             rel = (">" if greater else ">=") if accept else ("<=" if greater else "<")
             return bad(f"logged {event!r}, but its fitness {tf!r} {rel} the best so far {best_f!r} (acceptance "
@@ -2175,6 +2302,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
         cell = exp.cells()[int(hist["cell"][row])]
         adapt = adapt_settings(program.protocol) if mode == "adapt" else {}
         adapt.pop("ticks", None)  # passed below (the trial's own length, equal to the protocol's)
+        adapt.update(_anneal_state(adapt, cell, hist))
         pose = (float(start.pos[0]) + float(start.pos_lo[0]), float(start.pos[1]) + float(start.pos_lo[1]),
                 float(start.heading) + float(start.heading_lo))
         level = float(params.noise) if noise is None else float(noise)
@@ -2210,6 +2338,16 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     return [d for d, *_ in planned]
 
 
+def _anneal_state(adapt: dict, cell: dict, hist: dict) -> dict:
+    """An annealing controller's run-dependent settings: the robot's temperature T0 (the
+    cell's `protocol.temperature`, as `grid.make_batch` gives each robot) and the epochs
+    the run has decided (`epoch0`: the schedule goes on from there, as the best so far
+    does); {} for a greedy rule."""
+    if adapt.get("acceptance") != "anneal":
+        return {}
+    return {"temperature": float(np.float32(cell["protocol.temperature"])), "epoch0": int(hist["epochs_done"])}
+
+
 def open_reach(cell: dict, wheel_speed: float) -> float:
     """How far (m) a robot may drive in an exported experiment whose arena has no walls
     (`arena.layout = "none"`): wheel speed x the experiment's length (trials x ticks x
@@ -2236,6 +2374,7 @@ def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: 
     cell = exp.cells()[int(hist["cell"][first])]
     adapt = adapt_settings(program.protocol) if mode == "adapt" else {}
     adapt.pop("ticks", None)
+    adapt.update(_anneal_state(adapt, cell, hist))
     m = len(rows)
     one = [jax.tree.map(lambda x, j=j: np.asarray(x[j]), params) for j in range(m)]
     st = start.robots

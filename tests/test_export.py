@@ -455,12 +455,17 @@ def test_init_rejects_corrupted_data(mutate, message):
      r"mechanism = outputs: allowed: inputs_outputs"),
     ("structure", "  self_loops = false,", "  self_loops = 0,", r"self_loops must be true or false, got 0"),
     ("structure", '  mechanism = "structure",', '  mechanism = "functions",', r"mechanism = functions: allowed: structure"),
+    ("anneal", '  schedule = "constant",', '  schedule = "step",', r"schedule = step: allowed: constant, exponential"),
+    ("anneal", "  schedule_steps = 1200,", "  schedule_steps = 0,", r"schedule_steps = 0: must be an integer >= 1"),
+    ("anneal", "  epoch0 = 0,", "  epoch0 = 1.5,", r"epoch0 = 1.5: must be an integer >= 0"),
+    ("anneal", "  temperature = 0.0,", "  temperature = math.huge,", r"temperature = inf: must be a finite number >= 0"),
 ])
 def test_init_rejects_corrupted_mechanism_data(mechanism, old, new, message):
     """A mechanism's own settings are checked in init() too, and a data block edited to
     another mechanism than the script's is refused."""
     net = bn.random_network(jax.random.key(1), 100, 0.5)
-    src = export.lua_controller(net, np.arange(24), mode="adapt", mechanism=mechanism)
+    kw = {"acceptance": "anneal"} if mechanism == "anneal" else {"mechanism": mechanism}
+    src = export.lua_controller(net, np.arange(24), mode="adapt", **kw)
     LuaRobot(src).init()
     assert src.count(old) == 1
     with pytest.raises(LUA.LuaError, match="bnjax controller: " + message):
@@ -501,8 +506,8 @@ def test_python_side_validation():
         export.lua_controller(net, np.full(24, 100))
     with pytest.raises(ValueError, match="perturbation = 'swap'"):
         export.lua_controller(net, np.arange(24), mode="adapt", perturbation="swap")
-    with pytest.raises(ValueError, match="acceptance = 'anneal'"):
-        export.lua_controller(net, np.arange(24), mode="adapt", acceptance="anneal")
+    with pytest.raises(ValueError, match=r"acceptance = 'metropolis'; allowed: \['greater', 'greater_equal', 'anneal'\]"):
+        export.lua_controller(net, np.arange(24), mode="adapt", acceptance="metropolis")
     with pytest.raises(ValueError, match="nodes0 must be 100 values"):
         export.lua_controller(net, np.arange(24), np.full(100, 2))
     with pytest.raises(ValueError, match="ticks = 0"):
@@ -528,6 +533,14 @@ def test_python_side_validation():
     ({"mode": "adapt", "mechanism": "inputs_outputs", "q_max": 25},
      r"^q_max = 25: distinct_uncoupled moves at most 24 sensors$"),
     ({"mode": "adapt", "mechanism": "structure", "self_loops": "no"}, r"^self_loops = 'no': must be True or False$"),
+    ({"mode": "adapt", "acceptance": "anneal", "temperature": -1.0},
+     r"^temperature = -1.0: the annealing temperature T0 must be a finite number >= 0$"),
+    ({"mode": "adapt", "acceptance": "anneal", "schedule": "step"},
+     r"^schedule = 'step'; allowed: \['constant', 'exponential', 'cosine', 'linear'\]$"),
+    ({"mode": "adapt", "acceptance": "anneal", "schedule_steps": 0}, r"^schedule_steps = 0: must be an integer >= 1$"),
+    ({"mode": "adapt", "acceptance": "anneal", "schedule_rate": 2.0}, r"^schedule_rate = 2.0: must lie in \[0, 1\]$"),
+    ({"mode": "adapt", "acceptance": "anneal", "epoch0": -3}, r"^epoch0 = -3: the epochs done before must be an "
+                                                            r"integer >= 0$"),
     ({"mode": "fixed", "mechanism": "structure"}, r"^mechanism = 'structure': only mode 'adapt' perturbs"),
     ({"mode": "adapt", "mechanism": "swap"}, r"^mechanism = 'swap'; allowed: \['inputs', 'functions', 'outputs', "
                                              r"'structure', 'inputs_outputs'\]$"),
@@ -601,9 +614,18 @@ def test_adapt_settings_from_a_protocol():
     flat = types.SimpleNamespace(ticks=100, retest=False, acceptance="greater", **{k: PAPER[k] for k in
                                  ("perturbation", "q_min", "q_max", "exclude_outputs")})
     assert export.adapt_settings(flat) == {k: v for k, v in PAPER.items() if k != "best_fitness"}
-    with pytest.raises(ValueError, match="acceptance = 'anneal'"):
+    with pytest.raises(ValueError, match="acceptance = 'metropolis'"):
+        export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=mech,
+                                                    acceptance=types.SimpleNamespace(rule="metropolis")))
+    with pytest.raises(ValueError, match=r"annealing needs its schedule, steps and rate .*missing schedule, steps, rate"):
         export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=mech,
                                                     acceptance=types.SimpleNamespace(rule="anneal")))
+    from bnjax.acceptance import Acceptance
+
+    got = export.adapt_settings(types.SimpleNamespace(ticks=3, retest=True, mechanism=mech,
+                                                      acceptance=Acceptance("anneal", "cosine", 40, 0.25)))
+    assert got == {**{k: v for k, v in dict(AUTHORS, ticks=3).items() if k != "best_fitness"},
+                   "acceptance": "anneal", "schedule": "cosine", "schedule_steps": 40, "schedule_rate": 0.25}
     with pytest.raises(ValueError, match=r"protocol.mechanism = namespace\(q_min=1\): the Lua controller implements "
                                          r"bnjax's mechanisms \(inputs, functions, outputs, structure, inputs_outputs\)"):
         export.adapt_settings(types.SimpleNamespace(ticks=1, retest=False, mechanism=types.SimpleNamespace(q_min=1)))
@@ -1494,3 +1516,92 @@ def test_inputs_outputs_mode_matches_a_model(name, tmp_path):
         bad_c[j, sensor] = out[0]
         got = export.check_decisions(dict(log, coupling=bad_c), st)
         assert got.first_bad_trial == j and "not all allowed (exclude_outputs" in got.reason, got
+
+
+# ----------------------------------------------------------------------------- annealed acceptance
+class AnnealModel(ProtocolModel):
+    """bnjax.acceptance's annealing in plain Python, drawing as bnjax.export documents: a
+    worse trial at T > 0 draws u = rand(0, 2^23 - 1) and is accepted if u < exp(d / T) 2^23,
+    T = `export.anneal_temperature` after epoch0 + the trials decided."""
+
+    def __init__(self, coupling, settings, n, outputs, rand):
+        super().__init__(coupling, settings, n, outputs, rand)
+        self.settings, self.epoch, self.worse = settings, int(settings["epoch0"]), []
+
+    def decide(self, f):
+        t = export.anneal_temperature(self.settings, self.epoch)
+        self.epoch += 1
+        accept = f >= self.best_f
+        if not accept and t > 0:
+            accept = self.rand(0, 2**23 - 1) < math.exp((f - self.best_f) / t) * 2**23
+            self.worse.append(accept)
+        improved = f > self.best_f
+        if accept:
+            self.best, self.best_f = list(self.candidate), f
+        q = 0
+        if not (improved and self.p.retest):
+            self.candidate = list(self.best)
+            q = self.perturb(self.candidate)
+        return ("accept" if accept else "reject"), q
+
+
+ANNEAL_CASES = {  # schedule, steps, rate, epoch0, T0
+    "constant": ("constant", 1200, 0.5, 0, 0.05),
+    "exponential": ("exponential", 8, 0.5, 2, 0.5),
+    "cosine": ("cosine", 6, 0.1, 1, 0.1),
+    "linear": ("linear", 8, 0.0, 2, 0.1),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ANNEAL_CASES))
+def test_anneal_mode_matches_an_annealing_model(name, tmp_path):
+    """Annealed acceptance: twelve trials rolled out by bnjax with the couplings the model
+    chose; the controller, on the same stream, accepts and rejects the same worse trials
+    and sends bnjax's commands tick for tick. Its temperature at every decision is the
+    Python schedule's (exactly, in double) and optax's (float32, bnjax.acceptance) to
+    1e-6; its log passes `check_decisions`, which names a worse trial accepted at T = 0."""
+    from bnjax.acceptance import Acceptance
+
+    schedule, steps, rate, epoch0, t0 = ANNEAL_CASES[name]
+    n, T, trials = 100, 100, 12
+    settings = dict(PAPER, ticks=T, acceptance="anneal", temperature=t0, schedule=schedule, schedule_steps=steps,
+                    schedule_rate=rate, epoch0=epoch0)
+    net = bn.random_network(jax.random.key(10), n, 0.6)  # a robot whose trials score 0 to 0.4
+    c0 = np.random.default_rng(1).choice(n - 2, 24, replace=False)
+    log_path = tmp_path / "anneal.csv"
+    src = export.lua_controller(net, c0, mode="adapt", log_path=str(log_path), **settings)
+    st = export.controller_settings(src)
+    assert (st["acceptance"], st["schedule"], st["epoch0"]) == ("anneal", schedule, epoch0)
+    assert "temperature(B.epoch0 + trial - 1)" in src
+    assert "temperature(" not in export.lua_controller(net, c0, mode="adapt", **dict(PAPER, ticks=T))
+    model = AnnealModel(c0, st, n, [n - 1, n - 2], Stream(21))
+    draws = Stream(21)
+    lua = LuaRobot(src, rand=draws)
+    lua.init()
+    acc = Acceptance("anneal", schedule, steps, rate)
+    state = robot.init_state(jax.random.key(4), n)
+    records, events = [], []
+    for j in range(trials):
+        params = robot.make_params(net, ARENA, np.array(model.candidate), noise=0.01)
+        state, _, rec = robot.rollout(params, state, T, record=True)
+        rec = jax.tree.map(np.asarray, rec)
+        records.append(rec)
+        lua.run(rec.readings)
+        kind, q = model.decide(_trial_fitness(rec.readings, rec.wheels, 1.0))
+        events.append((kind, q, list(model.candidate)))
+        t = float(lua.g.bnjax_state.temperature)
+        assert t == export.anneal_temperature(st, epoch0 + j)
+        np.testing.assert_allclose(t, float(acc.temperature(jnp.float32(t0), epoch0 + j)), rtol=1e-6)
+        np.testing.assert_array_equal(lua.coupling(), model.candidate)
+    lua.g.destroy()
+    assert draws.calls == model.rand.calls
+    assert True in model.worse and False in model.worse, "the case should accept and reject worse trials"
+    np.testing.assert_array_equal(_command_bits(lua.velocities())[:-1], np.concatenate([r.wheels for r in records])[1:])
+    log = export.read_log(log_path)
+    assert log["event"].tolist() == [e[0] for e in events] and log["q"].tolist() == [e[1] for e in events]
+    assert export.compare(log, records).ok
+    dec = export.check_decisions(log, st)
+    assert dec.ok and dec.trials_checked == trials, dec
+    cold = export.check_decisions(log, dict(st, temperature=0.0))
+    first = int(np.flatnonzero(np.diff(np.concatenate([[-np.inf], log["best_fitness"]])) < 0)[0])
+    assert cold.first_bad_trial == first and "that annealing at T = 0.0 accepts with probability 0" in cold.reason

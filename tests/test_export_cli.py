@@ -471,3 +471,35 @@ def test_a_run_that_rewires_links_or_moves_outputs_with_its_sensors_exports_and_
     bad = dict(log, q=np.where(np.arange(len(log["q"])) == j, 7 if mechanism == "structure" else 9, log["q"]))
     got = export.check_decisions(bad, dict(st, **{part: np.asarray(getattr(rp.params.network, part))}))
     assert got.first_bad_trial == j and "outside q_min..q_max = 1..6" in got.reason, got
+
+
+def test_an_annealing_run_exports_and_goes_on_from_the_run_s_epoch(tmp_path):
+    """`protocol.acceptance = "anneal"` exports with --mode adapt: the controller holds the
+    cell's temperature T0 (as bnjax's float32), the schedule, and epoch0 = the run's
+    decided trials, so its schedule goes on where the run's stopped, as its best so far
+    does; in closed loop import-log agrees tick for tick and every trial end follows the
+    annealing rule (named where a worse trial is accepted at T = 0)."""
+    from bnjax import export
+
+    c = tmp_path / "a.toml"
+    c.write_text(FUNCTIONS_CONFIG.replace('name = "functions"', 'name = "inputs"').replace(
+        "ticks = 400", 'ticks = 400\nacceptance = "anneal"\ntemperature = 0.3\nschedule = "cosine"\n'
+                       "schedule_steps = 6\nschedule_rate = 0.2").replace("bias = 0.79", "bias = 0.6"))
+    r = bnjax("run", str(c), "--out", str(tmp_path / "run"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    d, = export.export_run(tmp_path / "run", [1], tmp_path / "x", mode="adapt", noise=0.0)
+    st = export.controller_settings((d / export.CONTROLLER_FILE).read_text())
+    assert (st["acceptance"], st["schedule"], st["schedule_steps"], st["epoch0"]) == ("anneal", "cosine", 6, 3)
+    assert st["temperature"] == float(np.float32(0.3)) and st["schedule_rate"] == float(np.float32(0.2))
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    check_export_script().stand_in(d, 2400, logs)
+    cmp = export.import_log(d, logs / export.LOG_FILE)
+    assert cmp.ok and cmp.ticks_compared == 2400 and cmp.decisions.trials_checked == 6, cmp.summary()
+    log = export.read_log(logs / export.LOG_FILE)
+    before = np.concatenate([[st["best_fitness"]], log["best_fitness"][:-1]])
+    worse = log["trial_fitness"] < before
+    taken = np.flatnonzero(worse & (log["event"] == "accept"))
+    assert taken.size and (worse & (log["event"] == "reject")).any(), "worse trials both accepted and rejected"
+    cold = export.check_decisions(log, dict(st, temperature=0.0))
+    assert cold.first_bad_trial == taken[0] and "annealing at T = 0.0 accepts with probability 0" in cold.reason
