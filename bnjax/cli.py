@@ -27,8 +27,9 @@ commands:
   import-log EXPORT [--log F]
                          compare the log the exported controller wrote in ARGoS with bnjax's rollout
                          from the same start, tick by tick (first divergent tick, bits, fitness, pose);
-                         a --mode adapt log is replayed with the couplings it chose, trial by trial,
-                         and its accept/reject decisions are checked against its protocol
+                         a --mode adapt log is replayed with the couplings (tables, outputs, links) it
+                         chose, trial by trial, and its accept/reject decisions are checked against its
+                         protocol
   analyse DIR [--out D]  replay the best coupling of every replica of a finished run and measure it
                          (sensitivity, Derrida slopes, attractors, closed-loop sensitivity, overwrites,
                          information of the wheel, state and sensor streams, integrated information):
