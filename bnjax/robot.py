@@ -408,7 +408,8 @@ def rollout(params: Params, state: State, ticks: int, record: bool = False, bot:
       ticks: T >= 1, an integer (static). record: also return the per-tick `Tick` stack.
       bounds: refuse a pose outside the obstacles' bounding box (`check_pose`; None: for
         a placed, unprimed state only; False: never, for a pose a run reached in an
-        arena without walls and placed there again, as an ARGoS export does).
+        arena without walls and placed there again, as an ARGoS export does). The
+        overlap with an obstacle is likewise refused for a placed state only.
     Returns:
       (state, fitness, trajectory): fitness is the mean of f over the T ticks (float32);
       trajectory is a `Tick` of arrays with a leading T axis, or None.
@@ -426,17 +427,24 @@ def rollout(params: Params, state: State, ticks: int, record: bool = False, bot:
     return _rollout_jit(params, state, int(ticks), record, bot)
 
 
-def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT, *, bounds: bool | None = None) -> None:
+def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT, *, bounds: bool | None = None,
+               overlap: bool | None = None) -> None:
     """Raise ValueError for a concrete pose that is not finite, lies outside the arena's
     obstacles' bounding box (`arena.bounding_box`: boxes and circles), or overlaps an
-    obstacle by more than 1 mm (a robot in contact overlaps by a fraction of a
+    obstacle by more than 1 mm (a robot placed in contact overlaps by a fraction of a
     millimetre; more means it was placed inside).
 
     `bounds` None: the bounding box is checked for a placed state only (`primed` False: a
     life's start, where `config` asks the same of a start pose). A state the simulation
     itself reached (primed) may lie outside it: in an arena without walls a robot drives
     wherever its wheels take it, and a replay of a later trial starts where it was (bnjax
-    report once refused every such replay). True / False: always / never."""
+    report once refused every such replay). True / False: always / never.
+    `overlap` None: likewise, the overlap is checked for a placed state only. A state the
+    simulation reached overlaps as its contact model left it: the dynamics2d solver keeps
+    the overlap of the substep a contact began in, which grows with the speed (2.4 mm at
+    robot.wheel_speed = 0.3 m/s; under 1 mm at the foot-bot's 5 cm/s), and a trial that
+    starts there (a replay, or import-log's next trial of an adapting export) starts where
+    the run's did. True / False: always / never."""
     p = np.asarray(state.pos, np.float64) + np.asarray(state.pos_lo, np.float64)
     h = float(state.heading)
     if not (np.isfinite(p).all() and np.isfinite(h)):
@@ -450,7 +458,9 @@ def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT, *, bounds: bo
         if np.any(p < lo) or np.any(p > hi):
             raise ValueError(f"pose ({p[0]:.4f}, {p[1]:.4f}) lies outside the arena, the bounding box "
                              f"[{lo[0]:g}, {hi[0]:g}] x [{lo[1]:g}, {hi[1]:g}] of its obstacles")
-    if len(lo_b):
+    if overlap is None:
+        overlap = not bool(np.asarray(state.primed))
+    if len(lo_b) and overlap:
         d = np.hypot(*(p - np.clip(p, lo_b, hi_b)).T)
         inside = np.all((p >= lo_b) & (p <= hi_b), axis=1)
         d = np.where(inside, -1.0, d)
@@ -458,7 +468,7 @@ def check_pose(state: State, arena: Arena, bot: FootBot = FOOTBOT, *, bounds: bo
             i = int(np.argmin(d))
             raise ValueError(f"pose ({p[0]:.4f}, {p[1]:.4f}): the body overlaps box {i} [{lo_b[i].tolist()}, "
                              f"{hi_b[i].tolist()}] by more than 1 mm")
-    if len(cr):
+    if len(cr) and overlap:
         d = np.hypot(*(p - cc).T) - cr
         if np.any(d < bot.radius - CONTACT_SLACK):
             i = int(np.argmin(d))

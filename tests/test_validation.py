@@ -247,3 +247,28 @@ def test_bad_acceptance_and_mechanism_names():
         schedule("step", 0.1, 10, 0.5)
     with pytest.raises(ValueError, match=r"mechanism.name = 'dreams': allowed values are \['inputs', 'outputs'"):
         from_fields("dreams")
+
+
+def test_a_state_the_solver_left_in_deep_contact_goes_on_a_placed_one_is_refused():
+    """A robot at 0.3 m/s driving both wheels into the bottom wall under dynamics2d ends
+    its trial overlapping the wall by more than 1 mm (the solver keeps the overlap of the
+    substep the contact began in, which grows with the speed). The next trial starts
+    there: a replay or import-log's next trial of an adapting export (the fuzzer's seed
+    23, config 18, found `robot.rollout` refusing it). The same pose placed by hand is
+    refused, as before."""
+    from bnjax.constants import footbot_at
+
+    bot = footbot_at(0.3)  # a program's robot.wheel_speed = 0.3 (m/s)
+    ones = bn.BooleanNetwork(NET.inputs, jnp.full_like(NET.tables, 0xFF), NET.outputs)  # every node 1: wheels ON
+    p = robot.make_params(ones, ARENA, C, wheel_speed=0.3, bot=bot)
+    st0 = robot.init_state(jax.random.key(1), 40, (0.0, -1.2, -math.pi / 2), physics="dynamics2d", arena=ARENA)
+    end, _, _ = robot.rollout(p, st0, 30, bot=bot)
+    y = float(end.pos[1]) + float(end.pos_lo[1])
+    wall_top = float(ARENA.box_hi[3][1])
+    assert bool(end.primed) and 0.085 - (y - wall_top) > 1e-3  # deeper than the 1 mm a placed pose may be
+    robot.rollout(p, end, 5, bot=bot)  # goes on where the solver left it
+    with pytest.raises(ValueError, match=r"overlaps box 3 .* by more than 1 mm"):
+        robot.check_pose(end, ARENA, overlap=True)
+    placed = robot.init_state(jax.random.key(1), 40, (0.0, y, -math.pi / 2), physics="dynamics2d", arena=ARENA)
+    with pytest.raises(ValueError, match=r"overlaps box 3 .* by more than 1 mm"):
+        robot.rollout(p, placed, 5, bot=bot)
