@@ -780,6 +780,40 @@ _FUNCTIONS_LINES = {
 }
 
 
+#: The Lua of an output move (mechanisms.move_outputs), shared by mechanisms "outputs" and
+#: "inputs_outputs", and the lines that publish and log the outputs.
+_MOVE_OUTPUTS_LUA = (
+    "-- Move q ~ U{1, 2} of the two output nodes (the first to move: rand(1, 2), left or right),\n"
+    "-- each to the rand(1, m)-th of the m nodes, in increasing order, that are neither output now\n"
+    "-- nor in the set `forbidden` (node -> true); returns q.\n"
+    "local function move_outputs(forbidden)\n"
+    "  local q = rand_int(1, 2)\n"
+    "  local first = rand_int(1, 2)\n"
+    "  local out, order = {OUT_L, OUT_R}, {first, 3 - first}\n"
+    "  for j = 1, q do\n"
+    "    local free = {}\n"
+    "    for v = 1, N do\n"
+    "      if v ~= out[1] and v ~= out[2] and not forbidden[v] then free[#free + 1] = v end\n"
+    "    end\n"
+    '    if #free == 0 then fail("no node is left for an output to move to") end\n'
+    "    out[order[j]] = free[rand_int(1, #free)]\n"
+    "  end\n"
+    "  OUT_L, OUT_R = out[1], out[2]\n"
+    "  return q\n"
+    "end\n\n"
+)
+_LOGGED_OUTPUTS_LINES = {
+    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
+        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
+        "  bnjax_state.outputs = {OUT_L, OUT_R}",
+    '                      "coupling"}) do h[#h + 1] = c end':
+        '                      "coupling", "outputs"}) do h[#h + 1] = c end',
+    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
+        '    put(table.concat(c, " "))\n    put(string.format("%d %d", OUT_L - 1, OUT_R - 1))\n  else\n'
+        '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
+}
+
+
 #: The template's lines that `_lua_template` rewrites for mechanism = "outputs": the
 #: coupling stays, and a perturbation moves one or both output nodes of the best pair
 #: (mechanisms.Outputs / move_outputs); each trial end logs the candidate's outputs.
@@ -798,37 +832,13 @@ _OUTPUTS_LINES = {
         "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]\n  OUT0, coupled = {OUT_L, OUT_R}, {}\n"
         "  for i = 1, S do coupled[B.coupling[i]] = true end",
     "-- The end of a trial (its last step's fitness included): decide, and return the event.":
-        "-- Move q ~ U{1, 2} of the two output nodes (the first to move: rand(1, 2), left or right),\n"
-        "-- each to the rand(1, m)-th of the m nodes that are neither output now nor, with\n"
-        "-- exclude_coupled, fed by a sensor, in increasing order; returns q.\n"
-        "local function move_outputs()\n"
-        "  local q = rand_int(1, 2)\n"
-        "  local first = rand_int(1, 2)\n"
-        "  local out, order = {OUT_L, OUT_R}, {first, 3 - first}\n"
-        "  for j = 1, q do\n"
-        "    local free = {}\n"
-        "    for v = 1, N do\n"
-        "      if v ~= out[1] and v ~= out[2] and not (B.exclude_coupled and coupled[v]) then free[#free + 1] = v end\n"
-        "    end\n"
-        "    out[order[j]] = free[rand_int(1, #free)]\n"
-        "  end\n"
-        "  OUT_L, OUT_R = out[1], out[2]\n"
-        "  return q\n"
-        "end\n\n"
-        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
+        _MOVE_OUTPUTS_LUA + "-- The end of a trial (its last step's fitness included): decide, and return the event.",
     "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
     "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
         "  if accept then\n    best_out = {OUT_L, OUT_R}\n    best_f = tf\n  end\n  local q = 0\n"
-        "  if not (improved and B.retest) then\n    OUT_L, OUT_R = best_out[1], best_out[2]\n    q = move_outputs()\n"
-        "  end",
-    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
-        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
-        "  bnjax_state.outputs = {OUT_L, OUT_R}",
-    '                      "coupling"}) do h[#h + 1] = c end':
-        '                      "coupling", "outputs"}) do h[#h + 1] = c end',
-    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
-        '    put(table.concat(c, " "))\n    put(string.format("%d %d", OUT_L - 1, OUT_R - 1))\n  else\n'
-        '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
+        "  if not (improved and B.retest) then\n    OUT_L, OUT_R = best_out[1], best_out[2]\n"
+        "    q = move_outputs(B.exclude_coupled and coupled or {})\n  end",
+    **_LOGGED_OUTPUTS_LINES,
     "  cand, best = copy(B.coupling), copy(B.best_coupling)":
         "  cand, best = copy(B.coupling), copy(B.best_coupling)\n"
         "  OUT_L, OUT_R = OUT0[1], OUT0[2]\n  best_out = {OUT0[1], OUT0[2]}",
@@ -934,45 +944,21 @@ _INPUTS_OUTPUTS_LINES = {
         "    if is_allowed[i] then allowed[#allowed + 1] = i end\n"
         "  end\n"
         "end\n\n"
-        "-- Move q ~ U{1, 2} of the two output nodes (the first to move: rand(1, 2), left or right),\n"
-        "-- each to the rand(1, m)-th of the m nodes that are neither output now nor, with\n"
-        "-- exclude_outputs, fed by a sensor of coupling c, in increasing order; returns q.\n"
-        "local function move_outputs(c)\n"
-        "  local coupled = {}\n"
-        "  if B.exclude_outputs then\n"
-        "    for i = 1, S do coupled[c[i]] = true end\n"
-        "  end\n"
-        "  local q = rand_int(1, 2)\n"
-        "  local first = rand_int(1, 2)\n"
-        "  local out, order = {OUT_L, OUT_R}, {first, 3 - first}\n"
-        "  for j = 1, q do\n"
-        "    local free = {}\n"
-        "    for v = 1, N do\n"
-        "      if v ~= out[1] and v ~= out[2] and not coupled[v] then free[#free + 1] = v end\n"
-        "    end\n"
-        '    if #free == 0 then fail("no node is left for an output to move to") end\n'
-        "    out[order[j]] = free[rand_int(1, #free)]\n"
-        "  end\n"
-        "  OUT_L, OUT_R = out[1], out[2]\n"
-        "  return q\n"
-        "end\n\n"
-        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
+        + _MOVE_OUTPUTS_LUA
+        + "-- The end of a trial (its last step's fitness included): decide, and return the event.",
     "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
     "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
         "  if accept then\n    best = copy(cand)\n    best_out = {OUT_L, OUT_R}\n    best_f = tf\n  end\n"
         "  local q = 0\n"
         "  if not (improved and B.retest) then\n    cand = copy(best)\n    OUT_L, OUT_R = best_out[1], best_out[2]\n"
+        "    local forbidden = {}  -- with exclude_outputs, the nodes the best coupling feeds\n"
+        "    if B.exclude_outputs then\n"
+        "      for i = 1, S do forbidden[cand[i]] = true end\n"
+        "    end\n"
         "    -- u uniform on 0 .. 2^23 - 1: the outputs move with bnjax's probability P(float32 uniform < p_outputs)\n"
-        "    if rand_int(0, 8388607) < B.p_outputs * 8388608 then q = move_outputs(cand) end\n"
+        "    if rand_int(0, 8388607) < B.p_outputs * 8388608 then q = move_outputs(forbidden) end\n"
         "    set_allowed()\n    q = q + perturb(cand)\n  end",
-    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
-        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
-        "  bnjax_state.outputs = {OUT_L, OUT_R}",
-    '                      "coupling"}) do h[#h + 1] = c end':
-        '                      "coupling", "outputs"}) do h[#h + 1] = c end',
-    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
-        '    put(table.concat(c, " "))\n    put(string.format("%d %d", OUT_L - 1, OUT_R - 1))\n  else\n'
-        '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
+    **_LOGGED_OUTPUTS_LINES,
     "  cand, best = copy(B.coupling), copy(B.best_coupling)":
         "  cand, best = copy(B.coupling), copy(B.best_coupling)\n"
         "  OUT_L, OUT_R = OUT0[1], OUT0[2]\n  best_out = {OUT0[1], OUT0[2]}\n  set_allowed()",

@@ -3,6 +3,7 @@ a real Lua interpreter (lupa) with a stand-in for ARGoS's `robot` table, fed the
 readings bnjax recorded, against bnjax tick for tick (wheel commands, node values, bits,
 fitness), in fixed mode and, with an injected random stream, in adapt mode."""
 
+import copy
 import dataclasses
 import math
 import random
@@ -274,19 +275,40 @@ class Stream:
         return self.rng.randint(lo, hi)
 
 
-class ProtocolModel:
+class DecisionModel:
+    """adaptation.decide's rule in plain Python: accept by the acceptance rule (`accepts`);
+    after an improvement (f > best) with retest, the same candidate again; else `move` a
+    copy of the best (returning q). decide(f) -> (event, q)."""
+
+    def __init__(self, genome, settings, rand):
+        self.p, self.rand = types.SimpleNamespace(**settings), rand
+        self.candidate, self.best = copy.deepcopy(genome), copy.deepcopy(genome)
+        self.best_f = float(self.p.best_fitness)
+
+    def accepts(self, f):
+        return f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
+
+    def decide(self, f):
+        accept, improved = self.accepts(f), f > self.best_f
+        if accept:
+            self.best, self.best_f = copy.deepcopy(self.candidate), f
+        q = 0
+        if not (improved and self.p.retest):
+            self.candidate = copy.deepcopy(self.best)
+            q = self.move(self.candidate)
+        return ("accept" if accept else "reject"), q
+
+
+class ProtocolModel(DecisionModel):
     """The adaptation protocol in plain Python (protocol.py / adaptation.decide's rule),
     drawing from a `Stream` in the order bnjax.export documents."""
 
     def __init__(self, coupling, settings, n, outputs, rand):
-        p = types.SimpleNamespace(**settings)
-        self.candidate = [int(v) for v in coupling]
-        self.best = list(self.candidate)
-        self.best_f = float(p.best_fitness)
-        self.p, self.n, self.rand = p, n, rand
-        self.allowed = [v for v in range(n) if not (p.exclude_outputs and v in outputs)]
+        super().__init__([int(v) for v in coupling], settings, rand)
+        self.n = n
+        self.allowed = [v for v in range(n) if not (self.p.exclude_outputs and v in outputs)]
 
-    def perturb(self, c):
+    def move(self, c):
         q = self.rand(self.p.q_min, self.p.q_max)
         if self.p.perturbation == "distinct_uncoupled":
             order = list(range(24))
@@ -300,17 +322,6 @@ class ProtocolModel:
                 s = self.rand(1, 24) - 1
                 c[s] = self.allowed[self.rand(1, len(self.allowed)) - 1]
         return q
-
-    def decide(self, f):
-        accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
-        improved = f > self.best_f  # retest follows an improvement only (adaptation.decide)
-        if accept:
-            self.best, self.best_f = list(self.candidate), f
-        q = 0
-        if not (improved and self.p.retest):
-            self.candidate = list(self.best)
-            q = self.perturb(self.candidate)
-        return ("accept" if accept else "reject"), q
 
 
 def _trial_fitness(readings, wheels, saturation):
@@ -1117,29 +1128,17 @@ def test_argos_random_source_draws_from_robot_random(tmp_path):
 
 
 # ----------------------------------------------------------------------------- mechanism functions
-class FlipModel:
+class FlipModel(DecisionModel):
     """Mechanism functions in plain Python (mechanisms.Functions' rule, the draws in the
     order bnjax.export documents): the candidate's 0/1 tables [n, 2^k]."""
 
-    def __init__(self, tables, settings, rand):
-        self.p, self.rand = types.SimpleNamespace(**settings), rand
-        self.candidate = np.array(tables, np.uint8)
-        self.best, self.best_f = self.candidate.copy(), float(self.p.best_fitness)
-
-    def decide(self, f):
-        accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
-        improved = f > self.best_f  # retest follows an improvement only (adaptation.decide)
-        if accept:
-            self.best, self.best_f = self.candidate.copy(), f
-        q = 0
-        if not (improved and self.p.retest):
-            self.candidate = self.best.copy()
-            q = self.rand(self.p.q_min, self.p.q_max)
-            n, w = self.candidate.shape
-            for _ in range(q):
-                node = self.rand(1, n) - 1
-                self.candidate[node, self.rand(1, w) - 1] ^= 1
-        return ("accept" if accept else "reject"), q
+    def move(self, t):
+        q = self.rand(self.p.q_min, self.p.q_max)
+        n, w = t.shape
+        for _ in range(q):
+            node = self.rand(1, n) - 1
+            t[node, self.rand(1, w) - 1] ^= 1
+        return q
 
 
 FUNCTIONS_CASES = {  # k, settings
@@ -1291,32 +1290,20 @@ def test_outputs_mode_matches_a_move_model(exclude_coupled, tmp_path):
 
 
 # ----------------------------------------------------------------------------- mechanism structure
-class LinkModel:
+class LinkModel(DecisionModel):
     """Mechanism structure in plain Python (mechanisms.Structure's rule, the draws in the
     order bnjax.export documents): the candidate's input links [n, k]."""
 
-    def __init__(self, inputs, settings, rand):
-        self.p, self.rand = types.SimpleNamespace(**settings), rand
-        self.candidate = np.array(inputs, np.int64)
-        self.best, self.best_f = self.candidate.copy(), float(self.p.best_fitness)
-
-    def decide(self, f):
-        accept = f > self.best_f if self.p.acceptance == "greater" else f >= self.best_f
-        improved = f > self.best_f  # retest follows an improvement only (adaptation.decide)
-        if accept:
-            self.best, self.best_f = self.candidate.copy(), f
-        q = 0
-        if not (improved and self.p.retest):
-            self.candidate = self.best.copy()
-            q = self.rand(self.p.q_min, self.p.q_max)
-            n, k = self.candidate.shape
-            for _ in range(q):
-                node = self.rand(1, n) - 1
-                slot = self.rand(1, k) - 1
-                row = self.candidate[node]
-                free = [v for v in range(n) if v not in row and (self.p.self_loops or v != node)]
-                row[slot] = free[self.rand(1, len(free)) - 1]
-        return ("accept" if accept else "reject"), q
+    def move(self, links):
+        q = self.rand(self.p.q_min, self.p.q_max)
+        n, k = links.shape
+        for _ in range(q):
+            node = self.rand(1, n) - 1
+            slot = self.rand(1, k) - 1
+            row = links[node]
+            free = [v for v in range(n) if v not in row and (self.p.self_loops or v != node)]
+            row[slot] = free[self.rand(1, len(free)) - 1]
+        return q
 
 
 STRUCTURE_CASES = {  # k, network seed, settings (q_max 30 at k = 2: rows take several moves, some undo each other)
@@ -1445,7 +1432,7 @@ class InputsOutputsModel(ProtocolModel):
                     out[j - 1] = free[self.rand(1, len(free)) - 1]
             self.out = out
             self.allowed = [v for v in range(self.n) if not (self.p.exclude_outputs and v in out)]
-            q += self.perturb(self.candidate)
+            q += self.move(self.candidate)
         return ("accept" if accept else "reject"), q
 
 
@@ -1528,21 +1515,14 @@ class AnnealModel(ProtocolModel):
         super().__init__(coupling, settings, n, outputs, rand)
         self.settings, self.epoch, self.worse = settings, int(settings["epoch0"]), []
 
-    def decide(self, f):
+    def accepts(self, f):
         t = export.anneal_temperature(self.settings, self.epoch)
         self.epoch += 1
-        accept = f >= self.best_f
-        if not accept and t > 0:
-            accept = self.rand(0, 2**23 - 1) < math.exp((f - self.best_f) / t) * 2**23
-            self.worse.append(accept)
-        improved = f > self.best_f
-        if accept:
-            self.best, self.best_f = list(self.candidate), f
-        q = 0
-        if not (improved and self.p.retest):
-            self.candidate = list(self.best)
-            q = self.perturb(self.candidate)
-        return ("accept" if accept else "reject"), q
+        if f >= self.best_f or not t > 0:
+            return f >= self.best_f
+        accept = self.rand(0, 2**23 - 1) < math.exp((f - self.best_f) / t) * 2**23
+        self.worse.append(accept)
+        return accept
 
 
 ANNEAL_CASES = {  # schedule, steps, rate, epoch0, T0
