@@ -733,23 +733,38 @@ def _rewrite(t: str, lines: dict, subs: dict) -> str:
     return t
 
 
+#: The template's lines that the mechanisms' rewrites below start from (each is found
+#: once in the template: `_rewrite` checks it).
+_AT_DOC = "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s)."
+_AT_LOCALS = "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness"
+_AT_CHECKS = '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then'
+_AT_OUTPUTS = "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]"
+_AT_TRIAL_END = "-- The end of a trial (its last step's fitness included): decide, and return the event."
+_AT_DECISION = ("  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
+                "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end")
+_AT_PUBLISH = "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr"
+_AT_HEADER = '                      "coupling"}) do h[#h + 1] = c end'
+_AT_ROW = """    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")"""
+_AT_RESET = "  cand, best = copy(B.coupling), copy(B.best_coupling)"
+
+
 #: The template's lines that `_lua_template` rewrites for mechanism = "functions" (an
 #: "inputs" controller stays as it was): the coupling stays, and a perturbation flips q
 #: truth-table entries of the best tables (mechanisms.Functions; the released controller's
 #: change_mapping_flipF); each trial end logs the candidate's tables.
 _FUNCTIONS_LINES = {
-    "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).":
-        "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).\n"
+    _AT_DOC:
+        _AT_DOC + "\n"
         "-- Mechanism functions: the coupling stays, and a perturbation flips truth-table entries.",
-    "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness":
-        "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness\n"
+    _AT_LOCALS:
+        _AT_LOCALS + "\n"
         "local TT0, best_tt           -- mechanism functions: the exported tables and the best ones (flat, as TT)",
-    '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then':
+    _AT_CHECKS:
         '    check_choice("mechanism", B.mechanism, {"functions"})\n'
         '    if B.mechanism ~= "functions" and B.perturbation == "distinct_uncoupled" and B.q_max > S then',
-    "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]":
-        "  TT0 = TT\n  OUT_L, OUT_R = B.outputs[1], B.outputs[2]",
-    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
+    _AT_OUTPUTS:
+        "  TT0 = TT\n" + _AT_OUTPUTS,
+    _AT_TRIAL_END:
         "-- Flip q ~ U{q_min..q_max} truth-table entries of the flat tables t (in place): each a\n"
         "-- uniform node, then a uniform entry of its table (two flips may cancel); returns q.\n"
         "local function flip_tables(t)\n"
@@ -762,21 +777,20 @@ _FUNCTIONS_LINES = {
         "  end\n"
         "  return q\n"
         "end\n\n"
-        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
-    "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
-    "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+        + _AT_TRIAL_END,
+    _AT_DECISION:
         "  if accept then\n    best_tt = copy(TT)\n    best_f = tf\n  end\n  local q = 0\n"
         "  if not (improved and B.retest) then\n    TT = copy(best_tt)\n    q = flip_tables(TT)\n  end",
-    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
-        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
+    _AT_PUBLISH:
+        _AT_PUBLISH + "\n"
         "  bnjax_state.tables = TT",
-    '                      "coupling"}) do h[#h + 1] = c end':
+    _AT_HEADER:
         '                      "coupling", "tables"}) do h[#h + 1] = c end',
-    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
+    _AT_ROW:
         '    put(table.concat(c, " "))\n    put(table.concat(TT))\n  else\n'
         '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
-    "  cand, best = copy(B.coupling), copy(B.best_coupling)":
-        "  cand, best = copy(B.coupling), copy(B.best_coupling)\n  TT, best_tt = copy(TT0), copy(TT0)",
+    _AT_RESET:
+        _AT_RESET + "\n  TT, best_tt = copy(TT0), copy(TT0)",
 }
 
 
@@ -803,12 +817,12 @@ _MOVE_OUTPUTS_LUA = (
     "end\n\n"
 )
 _LOGGED_OUTPUTS_LINES = {
-    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
-        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
+    _AT_PUBLISH:
+        _AT_PUBLISH + "\n"
         "  bnjax_state.outputs = {OUT_L, OUT_R}",
-    '                      "coupling"}) do h[#h + 1] = c end':
+    _AT_HEADER:
         '                      "coupling", "outputs"}) do h[#h + 1] = c end',
-    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
+    _AT_ROW:
         '    put(table.concat(c, " "))\n    put(string.format("%d %d", OUT_L - 1, OUT_R - 1))\n  else\n'
         '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
 }
@@ -818,29 +832,28 @@ _LOGGED_OUTPUTS_LINES = {
 #: coupling stays, and a perturbation moves one or both output nodes of the best pair
 #: (mechanisms.Outputs / move_outputs); each trial end logs the candidate's outputs.
 _OUTPUTS_LINES = {
-    "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).":
-        "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).\n"
+    _AT_DOC:
+        _AT_DOC + "\n"
         "-- Mechanism outputs: the coupling stays, and a perturbation moves the output nodes.",
-    "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness":
-        "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness\n"
+    _AT_LOCALS:
+        _AT_LOCALS + "\n"
         "local OUT0, best_out, coupled  -- mechanism outputs: the exported outputs, the best ones, sensor-fed nodes",
-    '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then':
+    _AT_CHECKS:
         '    check_choice("mechanism", B.mechanism, {"outputs"})\n'
         '    check_bool("exclude_coupled", B.exclude_coupled)\n'
-        '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then',
-    "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]":
-        "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]\n  OUT0, coupled = {OUT_L, OUT_R}, {}\n"
+        + _AT_CHECKS,
+    _AT_OUTPUTS:
+        _AT_OUTPUTS + "\n  OUT0, coupled = {OUT_L, OUT_R}, {}\n"
         "  for i = 1, S do coupled[B.coupling[i]] = true end",
-    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
-        _MOVE_OUTPUTS_LUA + "-- The end of a trial (its last step's fitness included): decide, and return the event.",
-    "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
-    "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+    _AT_TRIAL_END:
+        _MOVE_OUTPUTS_LUA + _AT_TRIAL_END,
+    _AT_DECISION:
         "  if accept then\n    best_out = {OUT_L, OUT_R}\n    best_f = tf\n  end\n  local q = 0\n"
         "  if not (improved and B.retest) then\n    OUT_L, OUT_R = best_out[1], best_out[2]\n"
         "    q = move_outputs(B.exclude_coupled and coupled or {})\n  end",
     **_LOGGED_OUTPUTS_LINES,
-    "  cand, best = copy(B.coupling), copy(B.best_coupling)":
-        "  cand, best = copy(B.coupling), copy(B.best_coupling)\n"
+    _AT_RESET:
+        _AT_RESET + "\n"
         "  OUT_L, OUT_R = OUT0[1], OUT0[2]\n  best_out = {OUT0[1], OUT0[2]}",
 }
 
@@ -850,17 +863,17 @@ _OUTPUTS_LINES = {
 #: (mechanisms.Structure); each trial end logs the candidate's links. "@LOAD@" is the line
 #: that puts the rows INP into the update's own arrays (k = 3: I1, I2, I3; else IN).
 _STRUCTURE_LINES = {
-    "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).":
-        "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).\n"
+    _AT_DOC:
+        _AT_DOC + "\n"
         "-- Mechanism structure: the coupling stays, and a perturbation moves the network's input links.",
-    "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness":
-        "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness\n"
+    _AT_LOCALS:
+        _AT_LOCALS + "\n"
         "local INP, best_inp          -- mechanism structure: the links in force and the best ones (rows of nodes)",
-    '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then':
+    _AT_CHECKS:
         '    check_choice("mechanism", B.mechanism, {"structure"})\n'
         '    check_bool("self_loops", B.self_loops)\n'
         '    if B.mechanism ~= "structure" and B.perturbation == "distinct_uncoupled" and B.q_max > S then',
-    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
+    _AT_TRIAL_END:
         "local function copy_rows(r)\n"
         "  local c = {}\n"
         "  for i = 1, #r do c[i] = copy(r[i]) end\n"
@@ -890,24 +903,23 @@ _STRUCTURE_LINES = {
         "  end\n"
         "  return q\n"
         "end\n\n"
-        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
-    "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
-    "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+        + _AT_TRIAL_END,
+    _AT_DECISION:
         "  if accept then\n    best_inp = copy_rows(INP)\n    best_f = tf\n  end\n  local q = 0\n"
         "  if not (improved and B.retest) then\n    INP = copy_rows(best_inp)\n    q = move_links(INP)\n"
         "    load_inputs()\n  end",
-    "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr":
-        "  bnjax_state.steps, bnjax_state.trial, bnjax_state.wl, bnjax_state.wr = steps, trial, wl, wr\n"
+    _AT_PUBLISH:
+        _AT_PUBLISH + "\n"
         "  bnjax_state.inputs = INP",
-    '                      "coupling"}) do h[#h + 1] = c end':
+    _AT_HEADER:
         '                      "coupling", "inputs"}) do h[#h + 1] = c end',
-    '    put(table.concat(c, " "))\n  else\n    put(""); put(""); put(""); put(""); put(""); put("")':
+    _AT_ROW:
         '    put(table.concat(c, " "))\n    local l = {}\n    for i = 1, N do\n      local r = INP[i]\n'
         '      for j = 1, #r do l[#l + 1] = string.format("%d", r[j] - 1) end\n    end\n'
         '    put(table.concat(l, " "))\n  else\n'
         '    put(""); put(""); put(""); put(""); put(""); put(""); put("")',
-    "  cand, best = copy(B.coupling), copy(B.best_coupling)":
-        "  cand, best = copy(B.coupling), copy(B.best_coupling)\n"
+    _AT_RESET:
+        _AT_RESET + "\n"
         "  INP, best_inp = copy_rows(B.inputs), copy_rows(B.inputs)\n  load_inputs()",
 }
 #: `_STRUCTURE_LINES`' "@LOAD@" for k = 3 (the unrolled lookup) and for another k.
@@ -921,21 +933,21 @@ _STRUCTURE_LOAD = {3: "for i = 1, N do I1[i], I2[i], I3[i] = INP[i][1], INP[i][2
 #: of the best coupling as "inputs" does (never onto the new outputs, with
 #: exclude_outputs) (mechanisms.InputsOutputs); each trial end logs the outputs too.
 _INPUTS_OUTPUTS_LINES = {
-    "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).":
-        "-- nodes update synchronously; the output nodes set the wheels (ON = speed cm/s).\n"
+    _AT_DOC:
+        _AT_DOC + "\n"
         "-- Mechanism inputs_outputs: with probability p_outputs the output nodes move, then sensors move.",
-    "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness":
-        "local cand, best, best_f      -- coupling under test, best coupling, its trial fitness\n"
+    _AT_LOCALS:
+        _AT_LOCALS + "\n"
         "local OUT0, best_out         -- mechanism inputs_outputs: the exported outputs, the best ones",
-    '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then':
+    _AT_CHECKS:
         '    check_choice("mechanism", B.mechanism, {"inputs_outputs"})\n'
         '    if not is_num(B.p_outputs) or B.p_outputs < 0 or B.p_outputs > 1 then\n'
         '      fail("p_outputs = " .. tostring(B.p_outputs) .. ": must be a probability in [0, 1]")\n'
         '    end\n'
-        '    if B.perturbation == "distinct_uncoupled" and B.q_max > S then',
-    "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]":
-        "  OUT_L, OUT_R = B.outputs[1], B.outputs[2]\n  OUT0 = {OUT_L, OUT_R}",
-    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
+        + _AT_CHECKS,
+    _AT_OUTPUTS:
+        _AT_OUTPUTS + "\n  OUT0 = {OUT_L, OUT_R}",
+    _AT_TRIAL_END:
         "-- The nodes a sensor may move to: all, or all but the outputs in force with exclude_outputs.\n"
         "local function set_allowed()\n"
         "  allowed, is_allowed = {}, {}\n"
@@ -945,9 +957,8 @@ _INPUTS_OUTPUTS_LINES = {
         "  end\n"
         "end\n\n"
         + _MOVE_OUTPUTS_LUA
-        + "-- The end of a trial (its last step's fitness included): decide, and return the event.",
-    "  if accept then\n    best = copy(cand)\n    best_f = tf\n  end\n  local q = 0\n"
-    "  if not (improved and B.retest) then\n    cand = copy(best)\n    q = perturb(cand)\n  end":
+        + _AT_TRIAL_END,
+    _AT_DECISION:
         "  if accept then\n    best = copy(cand)\n    best_out = {OUT_L, OUT_R}\n    best_f = tf\n  end\n"
         "  local q = 0\n"
         "  if not (improved and B.retest) then\n    cand = copy(best)\n    OUT_L, OUT_R = best_out[1], best_out[2]\n"
@@ -959,8 +970,8 @@ _INPUTS_OUTPUTS_LINES = {
         "    if rand_int(0, 8388607) < B.p_outputs * 8388608 then q = move_outputs(forbidden) end\n"
         "    set_allowed()\n    q = q + perturb(cand)\n  end",
     **_LOGGED_OUTPUTS_LINES,
-    "  cand, best = copy(B.coupling), copy(B.best_coupling)":
-        "  cand, best = copy(B.coupling), copy(B.best_coupling)\n"
+    _AT_RESET:
+        _AT_RESET + "\n"
         "  OUT_L, OUT_R = OUT0[1], OUT0[2]\n  best_out = {OUT0[1], OUT0[2]}\n  set_allowed()",
 }
 
@@ -986,7 +997,7 @@ _ANNEAL_LINES = {
         '        fail("epoch0 = " .. tostring(B.epoch0) .. ": must be an integer >= 0")\n'
         '      end\n'
         '    end',
-    "-- The end of a trial (its last step's fitness included): decide, and return the event.":
+    _AT_TRIAL_END:
         "-- The annealing temperature after e decided trials: optax's schedule (constant; exponential\n"
         "-- T0 rate^(e / steps), constant for rate 0; cosine from T0 to rate T0 over steps; linear from\n"
         "-- T0 to rate T0 over steps), in double.\n"
@@ -1001,7 +1012,7 @@ _ANNEAL_LINES = {
         '  if B.schedule == "linear" then return (t0 - t0 * r) * (1 - c / s) + t0 * r end\n'
         "  return t0\n"
         "end\n\n"
-        "-- The end of a trial (its last step's fitness included): decide, and return the event.",
+        + _AT_TRIAL_END,
     '  if B.acceptance == "greater" then accept = tf > best_f else accept = tf >= best_f end':
         '  if B.acceptance == "greater" then\n'
         "    accept = tf > best_f\n"

@@ -1127,6 +1127,19 @@ def test_argos_random_source_draws_from_robot_random(tmp_path):
         export.lua_controller(net, c0, mode="adapt", random="clock", **settings)
 
 
+def _named_at(log, st, j, message, **cols):
+    """`check_decisions` on the log with `cols` replaced names trial j, with `message`."""
+    got = export.check_decisions(dict(log, **cols), st)
+    assert got.first_bad_trial == j and message in got.reason, got
+
+
+def _one_sensor_moved(log, j, n):
+    """The log's couplings with sensor 0 of trial end j moved to the next node."""
+    moved = np.array(log["coupling"], copy=True)
+    moved[j, 0] = (moved[j, 0] + 1) % n
+    return moved
+
+
 # ----------------------------------------------------------------------------- mechanism functions
 class FlipModel(DecisionModel):
     """Mechanism functions in plain Python (mechanisms.Functions' rule, the draws in the
@@ -1205,18 +1218,13 @@ def test_functions_mode_matches_a_flip_model(name, tmp_path):
     j = next(i for i, e in enumerate(events) if e[0] == "reject" and e[1] > 0)
     one_more = np.array(log["tables"], copy=True)
     one_more[j, np.flatnonzero(events[j][2].ravel() == _best_of(events, t0, j).ravel())[0]] ^= 1
-    got = export.check_decisions(dict(log, tables=one_more), st)
-    assert got.first_bad_trial == j and f"q = {events[j][1]} flips, but" in got.reason, got
-    moved = np.array(log["coupling"], copy=True)
-    moved[j, 0] = (moved[j, 0] + 1) % n
-    got = export.check_decisions(dict(log, coupling=moved), st)
-    assert got.first_bad_trial == j and "mechanism 'functions' keeps the coupling" in got.reason
+    _named_at(log, st, j, f"q = {events[j][1]} flips, but", tables=one_more)
+    _named_at(log, st, j, "mechanism 'functions' keeps the coupling", coupling=_one_sensor_moved(log, j, n))
     if settings["retest"]:
         a = next(i for i, e in enumerate(events) if e[0] == "accept")
         changed = np.array(log["tables"], copy=True)
         changed[a, 0] ^= 1
-        got = export.check_decisions(dict(log, tables=changed), st)
-        assert got.first_bad_trial == a and "an accept with retest goes on with the same tables" in got.reason
+        _named_at(log, st, a, "an accept with retest goes on with the same tables", tables=changed)
 
 
 def _best_of(events, t0, j):
@@ -1285,8 +1293,8 @@ def test_outputs_mode_matches_a_move_model(exclude_coupled, tmp_path):
     assert st["exclude_coupled"] is exclude_coupled
     assert export.check_decisions(log, st).ok
     j = next(i for i, e in enumerate(events) if e[1] == 1)
-    got = export.check_decisions(dict(log, q=np.where(np.arange(trials) == j, 2, log["q"])), st)
-    assert got.first_bad_trial == j and "q = 2: one or two outputs move, exactly q of them, and 1 of" in got.reason
+    _named_at(log, st, j, "q = 2: one or two outputs move, exactly q of them, and 1 of",
+              q=np.where(np.arange(trials) == j, 2, log["q"]))
 
 
 # ----------------------------------------------------------------------------- mechanism structure
@@ -1371,8 +1379,7 @@ def test_structure_mode_matches_a_link_model(name, tmp_path):
     node, slot = divmod(int(e), k)
     dup = np.array(log["inputs"], copy=True)
     dup[j, e] = events[j][2][node, (slot + 1) % k]  # another input of the same node
-    got = export.check_decisions(dict(log, inputs=dup), st)
-    assert got.first_bad_trial == j and f"node {node}'s moved input link (slot {slot}) takes node" in got.reason, got
+    _named_at(log, st, j, f"node {node}'s moved input link (slot {slot}) takes node", inputs=dup)
     own = np.array(log["inputs"], copy=True)
     own[j, e] = node
     got = export.check_decisions(dict(log, inputs=own), st)
@@ -1387,19 +1394,14 @@ def test_structure_mode_matches_a_link_model(name, tmp_path):
     same = np.flatnonzero((events[j][2] == best).all(axis=1))
     for node in same[:events[j][1] + 1]:  # q + 1 more rows change
         rows[node, 0] = next(v for v in range(n) if v not in rows[node] and v != node)
-    got = export.check_decisions(dict(log, inputs=many), st)
-    assert got.first_bad_trial == j and f"q = {events[j][1]} link moves, but" in got.reason, got
-    moved_c = np.array(log["coupling"], copy=True)
-    moved_c[j, 0] = (moved_c[j, 0] + 1) % n
-    got = export.check_decisions(dict(log, coupling=moved_c), st)
-    assert got.first_bad_trial == j and "mechanism 'structure' keeps the coupling" in got.reason
+    _named_at(log, st, j, f"q = {events[j][1]} link moves, but", inputs=many)
+    _named_at(log, st, j, "mechanism 'structure' keeps the coupling", coupling=_one_sensor_moved(log, j, n))
     if settings["retest"]:
         a = next(i for i, e in enumerate(events) if e[0] == "accept")
         changed = np.array(log["inputs"], copy=True)
         changed[a, 0] = next(v for v in range(n) if v not in changed[a, :k])
-        got = export.check_decisions(dict(log, inputs=changed), st)
-        assert got.first_bad_trial == a and "an accept with retest goes on with the same inputs and q = 0; logged " \
-            "q = 0 and 1 links changed" in got.reason, got
+        _named_at(log, st, a, "an accept with retest goes on with the same inputs and q = 0; logged q = 0 and 1 "
+                  "links changed", inputs=changed)
 
 
 # ----------------------------------------------------------------------------- mechanism inputs_outputs
@@ -1501,8 +1503,7 @@ def test_inputs_outputs_mode_matches_a_model(name, tmp_path):
         sensor = next(i for i in range(24) if events[j][2][i] != best[i])
         bad_c = np.array(log["coupling"], copy=True)
         bad_c[j, sensor] = out[0]
-        got = export.check_decisions(dict(log, coupling=bad_c), st)
-        assert got.first_bad_trial == j and "not all allowed (exclude_outputs" in got.reason, got
+        _named_at(log, st, j, "not all allowed (exclude_outputs", coupling=bad_c)
 
 
 # ----------------------------------------------------------------------------- annealed acceptance
