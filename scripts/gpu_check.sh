@@ -26,10 +26,13 @@ from bnjax.grid import run_grid
 exp = cfg.from_dict({"experiment": {"preset": "authors", "replicas": 4}, "network": {"n": 100, "bias": [0.21, 0.5]},
                      "sensing": {"noise": [0.0, 0.01]}, "protocol": {"trials": 10},
                      "mechanism": {"name": ["inputs", "inputs_outputs", "functions"]}})
-# and several robots per arena on the solver (issue 11)
+# and several robots per arena on the solver (issue 11), adapting their links under annealed
+# acceptance (the structure mechanism's picks and the annealing draw, on both devices)
 swarm = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 3}, "network": {"n": 100, "bias": 0.5},
                        "robot": {"physics": "dynamics2d", "count": [1, 4]}, "arena": {"start_pose": "random"},
-                       "protocol": {"trials": 4, "ticks": 300}})
+                       "protocol": {"trials": 4, "ticks": 300, "acceptance": "anneal", "temperature": 0.05,
+                                    "schedule": "cosine", "schedule_steps": 4},
+                       "mechanism": {"name": "structure", "q_max": 3}})
 from bnjax.mechanisms import orders_gumbel_on
 print("proposals' fast pick exact (the uniform draw orders the Gumbel draw): cpu", orders_gumbel_on("cpu"),
       " gpu", orders_gumbel_on("gpu"))
@@ -39,9 +42,10 @@ for dev in ("cpu", "gpu"):
         t = run_grid(exp).table()
         res[dev] = (t["accepted"], t["best_fitness"], t["fitness"])
         ts = run_grid(swarm).table()
-        sw[dev] = (ts["fitness"], ts["contacts"])
+        sw[dev] = (ts["fitness"], ts["contacts"], ts["accepted"])
 print("several robots: trial fitness identical:", np.array_equal(sw["cpu"][0], sw["gpu"][0]),
       " contacts identical:", np.array_equal(sw["cpu"][1], sw["gpu"][1]),
+      " decisions identical:", np.array_equal(sw["cpu"][2], sw["gpu"][2]),
       " max |fitness diff|:", float(np.nanmax(np.abs(sw["cpu"][0] - sw["gpu"][0]))))
 acc_same = np.array_equal(res["cpu"][0], res["gpu"][0])
 best_same = np.array_equal(res["cpu"][1], res["gpu"][1])
