@@ -27,6 +27,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: The export tests, less the one that compares the stored controllers byte for byte with
+#: what the code writes (it would catch every change to the Lua text, whatever it does).
+EXPORT_TESTS = ["tests/test_export.py", "--deselect",
+                "tests/test_export.py::test_stored_controllers_are_what_the_code_writes_from_their_own_settings"]
+
 # (name, file, old, new, tests, equivalent-because or None)
 MUTANTS = [
     ("near distance 0.009889556 -> 0.02", "bnjax/constants.py", "near_distance: float = 0.009889556",
@@ -114,6 +119,40 @@ MUTANTS = [
      "c = (ocx * ocx + ocy * ocy) - radius**2\n    disc = b * b - c\n"
      "    sq = jnp.sqrt(jnp.where(disc >= 0, disc, 0.0))\n    t0 = -b + sq",
      ["tests/test_swarm.py::test_a_robot_sees_another_robots_base_at_the_analytic_distance"], None),
+    # the exported Lua controller and bnjax's checks of its log (bnjax/export.py)
+    ("export: retest after every acceptance", "bnjax/export.py", "local improved = tf > best_f",
+     "local improved = accept", EXPORT_TESTS, None),
+    ("export: structure moves allow self-loops", "bnjax/export.py",
+     "if not B.self_loops then used[node] = true end", "", EXPORT_TESTS, None),
+    ("export: outputs move with probability 1 - p_outputs", "bnjax/export.py",
+     "rand_int(0, 8388607) < B.p_outputs * 8388608", "rand_int(0, 8388607) >= B.p_outputs * 8388608",
+     EXPORT_TESTS, None),
+    ("export: annealing schedule restarts at epoch 0", "bnjax/export.py", "temperature(B.epoch0 + trial - 1)",
+     "temperature(trial - 1)", [*EXPORT_TESTS, "tests/test_export_cli.py"], None),
+    ("export: exponential schedule as a staircase", "bnjax/export.py", "return t0 * r ^ (e / s)",
+     "return t0 * r ^ (e // s)", EXPORT_TESTS, None),
+    ("export: trial fitness over ticks - 1", "bnjax/export.py", "local tf = trial_sum / T",
+     "local tf = trial_sum / (T - 1)", EXPORT_TESTS, None),
+    ("export: check_decisions takes greater as greater_equal", "bnjax/export.py",
+     "accept = tf > best_f if greater else tf >= best_f", "accept = tf >= best_f",
+     EXPORT_TESTS, None),
+    ("export: check_decisions allows self-loops", "bnjax/export.py",
+     'if rows[node, slot] == node and not settings.get("self_loops", False):', "if False:",
+     EXPORT_TESTS, None),
+    ("export: lowest sensor wins a shared node", "bnjax/export.py", "for i = 1, S do x[cand[i]] = bits[i] end",
+     "for i = S, 1, -1 do x[cand[i]] = bits[i] end", EXPORT_TESTS, None),
+    ("export: asynchronous node update", "bnjax/export.py",
+     "  for i = 1, N do y[i] = TT[TB[i] + x[I1[i]] + 2 * x[I2[i]] + 4 * x[I3[i]]] end\n  x, y = y, x",
+     "  for i = 1, N do x[i] = TT[TB[i] + x[I1[i]] + 2 * x[I2[i]] + 4 * x[I3[i]]] end",
+     EXPORT_TESTS, None),
+    ("export: fitness halves the wheel difference", "bnjax/export.py", "(1 - abs(wl - wr))",
+     "(1 - abs(wl - wr) / 2)", EXPORT_TESTS, None),
+    ("export: trial ends a step late", "bnjax/export.py", "if steps % T == 0 then ev = end_trial() end",
+     "if steps > 1 and (steps - 1) % T == 0 then ev = end_trial() end", EXPORT_TESTS, None),
+    ("export: dual wheels not inverted", "bnjax/export.py", "if DUAL then cl, cr = 1 - cl, 1 - cr end", "",
+     EXPORT_TESTS, None),
+    ("export: with_replacement moves onto excluded outputs", "bnjax/export.py",
+     "c[s] = allowed[rand_int(1, #allowed)]", "c[s] = rand_int(1, N)", EXPORT_TESTS, None),
 ]
 
 
