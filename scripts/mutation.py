@@ -153,6 +153,8 @@ MUTANTS = [
      EXPORT_TESTS, None),
     ("export: with_replacement moves onto excluded outputs", "bnjax/export.py",
      "c[s] = allowed[rand_int(1, #allowed)]", "c[s] = rand_int(1, N)", EXPORT_TESTS, None),
+    ("export: cosine and linear schedules go on past their steps", "bnjax/export.py",
+     "local c = e < s and e or s", "local c = e", EXPORT_TESTS, None),
 ]
 
 

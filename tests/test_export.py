@@ -342,6 +342,8 @@ ADAPT_CASES = {  # settings, saturation, dual, (network seed, bias), identity in
     "authors": (AUTHORS, 0.9, False, (9, 0.5), True),
     "dual_ge_retest": (dict(PAPER, acceptance="greater_equal", retest=True, best_fitness=0.0), 0.9, True, (12, 0.5),
                        False),
+    # the authors' rewiring kept off the output nodes: its draws index the allowed nodes
+    "authors_excluding_outputs": (dict(AUTHORS, exclude_outputs=True), 0.9, False, (9, 0.5), True),
 }
 
 
