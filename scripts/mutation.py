@@ -155,6 +155,15 @@ MUTANTS = [
      "c[s] = allowed[rand_int(1, #allowed)]", "c[s] = rand_int(1, N)", EXPORT_TESTS, None),
     ("export: cosine and linear schedules go on past their steps", "bnjax/export.py",
      "local c = e < s and e or s", "local c = e", EXPORT_TESTS, None),
+    ("export: a table flip sets the entry to 1", "bnjax/export.py", "t[i] = 1 - t[i]", "t[i] = 1",
+     EXPORT_TESTS, None),
+    ("import-log replays the first trial with the first logged coupling", "bnjax/export.py",
+     "c = np.concatenate([np.asarray(first, np.int64)[None], np.asarray(logged[:trials - 1], np.int64)])",
+     "c = np.concatenate([np.asarray(logged[:1], np.int64), np.asarray(logged[:trials - 1], np.int64)])",
+     [*EXPORT_TESTS, "tests/test_export_cli.py"], None),
+    ("check_decisions lets an output move onto a sensor-fed node", "bnjax/export.py",
+     'if settings["exclude_outputs"] and np.isin(new_out[new_out != best_out], best).any():', "if False:",
+     EXPORT_TESTS, None),
 ]
 
 
