@@ -164,6 +164,25 @@ MUTANTS = [
     ("check_decisions lets an output move onto a sensor-fed node", "bnjax/export.py",
      'if settings["exclude_outputs"] and np.isin(new_out[new_out != best_out], best).any():', "if False:",
      EXPORT_TESTS, None),
+    # ARGoS's contact solver (bnjax/dynamics2d.py) and the regime and information measures
+    ("dynamics2d: arena friction 0.1 -> 0.2", "bnjax/dynamics2d.py", "box_friction: float = 0.1",
+     "box_friction: float = 0.2", ["tests/test_dynamics2d.py", "tests/test_model_constants.py"], None),
+    ("dynamics2d: 9 solver iterations", "bnjax/dynamics2d.py", "iterations: int = 10", "iterations: int = 9",
+     ["tests/test_dynamics2d.py", "tests/test_model_constants.py"], None),
+    ("analysis: Miller-Madow adds K / 2N", "bnjax/analysis.py",
+     "h = h + (jnp.sum(new) - 1) / (2.0 * n * math.log(2.0))", "h = h + jnp.sum(new) / (2.0 * n * math.log(2.0))",
+     ["tests/test_analysis.py"], None),
+    ("analysis: surrogate p-value without the +1", "bnjax/analysis.py",
+     "p = ((1.0 + jnp.sum(s >= value)) / (1.0 + surrogates)).astype(jnp.float32)",
+     "p = (jnp.sum(s >= value) / surrogates).astype(jnp.float32)", ["tests/test_analysis.py"], None),
+    ("analysis: the MIB minimises the unnormalised phi", "bnjax/analysis.py",
+     "mib = jnp.argmin(normalised).astype(jnp.int32)", "mib = jnp.argmin(phi).astype(jnp.int32)",
+     ["tests/test_analysis.py"], None),
+    ("analysis: sensitivity counts a repeated input twice", "bnjax/analysis.py",
+     "return _weighted_sensitivity(net, consistent, first)",
+     "return _weighted_sensitivity(net, consistent, jnp.ones_like(first))", ["tests/test_analysis.py"], None),
+    ("analysis: transfer entropy drops its first sample", "bnjax/analysis.py", "t0 = max(k, delay + l - 1)",
+     "t0 = max(k, delay + l)", ["tests/test_analysis.py"], None),
 ]
 
 
