@@ -772,6 +772,33 @@ def test_integrated_information_analytic():
     assert_mean(ii.phi, 0.0, "Phi at the MIB")
 
 
+def test_the_mib_minimises_the_normalised_phi():
+    """Barrett & Seth's MIB is the bipartition of least phi(P) / K(P), K = min(H(A_{t-1}),
+    H(B_{t-1})), not of least phi(P). Nodes 0 and 1 swap, each copy flipped with
+    probability 0.3; node 2 is rarely lit (a AND b, one time in five), so the cut {0, 1} | {2}
+    loses the least information but has the least K: its normalised phi is the largest.
+    K is checked against the plug-in entropies of the past parts (numpy), and the MIB
+    against both orderings."""
+    rng = np.random.default_rng(0)
+    x = np.zeros((8000, 3), np.uint8)
+    x[0] = (0, 1, 0)
+    for t in range(1, len(x)):
+        a, b, _ = x[t - 1]
+        x[t] = (b ^ (rng.random() < 0.3), a ^ (rng.random() < 0.3), a & b & (rng.random() < 0.2))
+    parts = np.asarray(an.all_bipartitions(3))
+    ii = host(an.integrated_information(jnp.asarray(x), parts))
+
+    def h(cols):
+        _, c = np.unique(x[:-1][:, cols], axis=0, return_counts=True)
+        return float(-(c / c.sum() * np.log2(c / c.sum())).sum())
+
+    k = np.array([min(h(np.flatnonzero(p)), h(np.flatnonzero(~p))) for p in parts])
+    np.testing.assert_allclose(ii.normalised, ii.per_partition / k, rtol=1e-5)
+    assert int(ii.mib) == int(np.argmin(ii.normalised)) and float(ii.phi) == float(ii.per_partition[int(ii.mib)])
+    cut = [j for j, p in enumerate(parts) if p.tolist() == [True, True, False]][0]
+    assert int(np.argmin(ii.per_partition)) == cut != int(ii.mib)
+
+
 def test_symbols():
     np.testing.assert_array_equal(np.asarray(an.pack_bits(jnp.asarray(X8))), np.arange(256))
     big = jnp.asarray(uniform(9, (200, 100)) < 0.5, jnp.uint8)

@@ -25,6 +25,22 @@ def test_footbot_constants_are_the_models():
     assert FOOTBOT.sensor_angles()[23] == pytest.approx(math.pi / 24 + 23 * math.pi / 12)
 
 
+def test_contact_solver_constants_are_the_models():
+    """docs/model.md and MODEL.md, "The dynamics2d solver itself": base mass 1.6 kg, gripper
+    0.08 kg of radius 0.01 (float32), contact friction the product of the shapes' u (box
+    0.1 x base 0.7 = 0.07, base x base 0.49), drive pivot <= 15 N, gears <= 150 N m, 10
+    iterations, contacts remembered 3 substeps, error bias pow(1 - 0.1f, 60) (Chipmunk's,
+    the base in float32)."""
+    from bnjax.dynamics2d import DYNAMICS2D as D
+
+    assert (D.base_mass, D.base_mass / D.gripper_mass_divisor) == (float(np.float32(1.6)), pytest.approx(0.08))
+    assert D.gripper_radius == float(np.float32(0.01)) == 0.009999999776482582
+    assert D.box_friction * D.robot_friction == pytest.approx(0.07, rel=1e-12)
+    assert D.robot_friction**2 == pytest.approx(0.49, rel=1e-12) and D.robot_friction == 0.7
+    assert (D.max_force, D.max_torque, D.iterations, D.persistence) == (15.0, 150.0, 10, 3)
+    assert D.error_bias == float(np.float32(1) - np.float32(0.1)) ** 60
+
+
 @pytest.mark.parametrize("d,expected", [
     (0.0, 1.0), (0.005, 1.0), (0.00988, 1.0),                  # below the near distance: 1
     (0.0099, A / (0.0099 + B)),                                # just above it: ~0.9989
