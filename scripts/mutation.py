@@ -183,6 +183,26 @@ MUTANTS = [
      "return _weighted_sensitivity(net, consistent, jnp.ones_like(first))", ["tests/test_analysis.py"], None),
     ("analysis: transfer entropy drops its first sample", "bnjax/analysis.py", "t0 = max(k, delay + l - 1)",
      "t0 = max(k, delay + l)", ["tests/test_analysis.py"], None),
+    # the report, the results table, process shares, the annealing epoch, arena keys
+    ("report: one-sided rank-sum tests", "bnjax/report.py",
+     'p = float(mannwhitneyu(x, y, alternative="two-sided").pvalue)',
+     'p = float(mannwhitneyu(x, y, alternative="greater").pvalue)', ["tests/test_cli.py", "tests/test_rundir.py"],
+     None),
+    ("report: a good robot scores above 0.75", "bnjax/report.py", "GOOD = 0.7", "GOOD = 0.75",
+     ["tests/test_cli.py", "tests/test_rundir.py"], None),
+    ("results.csv: mean of the last 9 trials", "bnjax/rundir.py", 'f"{fit[-10:].mean():.6g}" if d else ""]',
+     'f"{fit[-9:].mean():.6g}" if d else ""]', ["tests/test_rundir.py", "tests/test_cli.py"], None),
+    ("distributed: a share rounds down", "bnjax/distributed.py",
+     "return -(-self.total // self.count) if self.total else 0", "return self.total // self.count",
+     ["tests/test_distributed.py"], None),
+    ("annealing decides at the next epoch's temperature", "bnjax/adaptation.py",
+     "accept = protocol.acceptance.accept(ka, f, life.best_fitness, life.temperature, life.epoch)",
+     "accept = protocol.acceptance.accept(ka, f, life.best_fitness, life.temperature, life.epoch + 1)",
+     ["tests/test_adaptation.py", "tests/test_grid.py"], None),
+    ("arena robots keyed from 1", "bnjax/grid.py",
+     "split = jax.vmap(lambda r: jax.random.split(jax.random.fold_in(key, r)))(jnp.arange(m))",
+     "split = jax.vmap(lambda r: jax.random.split(jax.random.fold_in(key, r + 1)))(jnp.arange(m))",
+     ["tests/test_swarm.py", "tests/test_grid.py"], None),
 ]
 
 
