@@ -254,6 +254,24 @@ def test_annealed_chain_keeps_best_so_far():
     assert int(life.top_epoch) == 0
 
 
+def test_annealing_decides_at_the_temperature_of_the_trials_done_before():
+    """A decision at epoch e (trials decided before it) uses T(e): with a linear schedule
+    over one step to 0, T(0) = T0 and T(1) = 0. A life that starts from best 0.9 at T0 =
+    1000 takes a worse first trial (probability exp(-0.4 / 1000) = 0.9996; this key's draw
+    is below it), then rejects every worse trial, greedy."""
+    p = protocol(protocol__acceptance="anneal", protocol__schedule="linear", protocol__schedule_steps=1,
+                 protocol__schedule_rate=0.0)
+    life = _life(p, key=1, initial_best=0.9, temperature=1000.0)
+    assert float(p.acceptance.temperature(jnp.float32(1000.0), 0)) == 1000.0
+    assert float(p.acceptance.temperature(jnp.float32(1000.0), 1)) == 0.0
+    accepted = []
+    for f in (0.5, 0.3, 0.2, 0.6):
+        life, row = ad.decide(life, jnp.float32(f), life.sim, PARAMS, p)
+        accepted.append(bool(row.accepted))
+    assert accepted == [True, False, False, True] and int(life.epoch) == 4
+    assert float(life.best_fitness) == pytest.approx(0.6)
+
+
 # ------------------------------------------------------------------ the loop
 def test_epoch_by_hand_equals_scan():
     p = protocol(protocol__ticks=60)

@@ -165,6 +165,44 @@ def test_report_writes_every_file(uninterrupted, tmp_path):
         med = np.median(h["best_fitness"][m, -1])
     row = next(line.split(",") for line in stats[1:] if line.split(",")[1:4] == ["0.02", "dual", "0.21"])
     assert float(row[5]) == pytest.approx(med, rel=1e-5)
+    _check_statistics(full, tmp_path / "rep")
+
+
+def _check_statistics(run, rep):
+    """Every stats.csv and wilcoxon.csv row of a one-robot run's report, recomputed from its
+    history.npz: a cell's median, quartiles, mean and fraction of best fitness above 0.7;
+    for each pair of biases, the two-sided Mann-Whitney U p-value (scipy), p < 0.05 and
+    the bias of the higher median, per noise level and encoding."""
+    import csv
+
+    from scipy.stats import mannwhitneyu
+
+    with np.load(run / "history.npz") as h:
+        best = {}
+        for b, e, q, f in zip(h["bias"], h["encoding"], h["sensing.noise"], h["best_fitness"][:, -1]):
+            best.setdefault((float(q), str(e), float(b)), []).append(float(f))
+    six = lambda v: float(f"{v:.6g}")  # noqa: E731 (the CSV's precision)
+    with open(rep / "stats.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(best)
+    for r in rows:
+        x = np.asarray(best[(float(r["noise"]), r["encoding"], float(r["bias"]))])
+        q1, med, q3 = np.percentile(x, [25, 50, 75])
+        got = [float(r[k]) for k in ("median", "q1", "q3", "frac_above_0.7")]
+        assert got == [six(v) for v in (med, q1, q3, (x > 0.7).mean())], r
+        assert float(r["mean"]) == pytest.approx(x.mean(), rel=1e-6)  # a float32 mean, written in full
+        assert int(r["replicas"]) == len(x)
+    with open(rep / "wilcoxon.csv", newline="") as f:
+        tests = list(csv.DictReader(f))
+    assert len(tests) == len(best) // 2  # one pair of biases per noise level and encoding
+    for t in tests:
+        x, y = (np.asarray(best[(float(t["noise"]), t["encoding"], float(t[k]))]) for k in ("bias_a", "bias_b"))
+        p = mannwhitneyu(x, y, alternative="two-sided").pvalue
+        assert float(t["p_value"]) == six(p) and (t["significant"] == "True") == (p < 0.05), t
+        higher = t["bias_a"] if np.median(x) > np.median(y) else t["bias_b"] if np.median(y) > np.median(x) else "tie"
+        assert t["higher_median"] == higher, t
+    fractions = [float(r["frac_above_0.7"]) for r in rows]
+    assert 0 < max(fractions) and min(fractions) < 1, "the run should have cells on both sides of 0.7"
 
 
 def test_help_explains_commands():
@@ -185,6 +223,7 @@ def test_results_csv_rows(uninterrupted):
             assert f[5] == "12" and int(f[4]) == h["replica"][i] and float(f[3]) == h["sensing.noise"][i]
             assert f[6] == f"{h['best_fitness'][i, 11]:.6g}" and int(f[7]) == h["accepted"][i].sum()
             assert f[8] == f"{h['fitness'][i, 0]:.6g}" and f[9] == f"{h['fitness'][i, 11]:.6g}"
+            assert f[10] == f"{h['fitness'][i, 2:].mean():.6g}"  # the mean of the last 10 of 12 trials
 
 
 def test_import_does_not_start_jax_backend():

@@ -12,6 +12,7 @@ import pytest
 
 from bnjax import config as cfg
 from bnjax import grid
+from bnjax import network as bn
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -178,6 +179,28 @@ def test_quick_build_is_the_full_build_bit_for_bit(tables, monkeypatch):
     assert len(built["quick"]) == len(built["full"]) > 10
     for a, b in zip(built["quick"], built["full"], strict=True):
         assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+
+
+def test_robot_r_of_an_arena_is_keyed_fold_in_of_its_replica_key():
+    """Robot r of an arena builds its network from split(fold_in(replica key, r))[0], as
+    one robot builds its own from split(replica key)[0] (make_batch's docstring): every
+    robot of every row, and robot 0 is not the one-robot replica's network."""
+    exp = exp_of(robot__count=3, robot__physics="dynamics2d", arena__start_pose="random",
+                 sensing__encoding="direct", experiment__replicas=2)
+    cells = exp.cells()
+    program = grid.program_of(cells, None)
+    rows, params, _ = grid.make_batch(exp, cells, list(range(len(cells))), program, grid.arena_of(cells[0]))
+    keys = grid.replica_keys(exp.seed, program.n, rows["bias"], rows["encoding"], rows["replica"])
+    inputs, tables = np.asarray(params.network.inputs), np.asarray(params.network.tables)
+    assert inputs.shape[:2] == (4, 3)
+    for b in range(4):
+        for r in range(3):
+            k_net = jax.random.split(jax.random.fold_in(keys[b], r))[0]
+            net = bn.random_network(k_net, program.n, float(rows["bias"][b]), program.k)
+            np.testing.assert_array_equal(inputs[b, r], np.asarray(net.inputs))
+            np.testing.assert_array_equal(tables[b, r], np.asarray(net.tables))
+        alone = bn.random_network(jax.random.split(keys[b])[0], program.n, float(rows["bias"][b]), program.k)
+        assert not np.array_equal(inputs[b, 0], np.asarray(alone.inputs))
 
 
 def test_auto_block_sizes():
