@@ -212,6 +212,23 @@ def test_help_explains_commands():
         assert word in r.stdout
 
 
+def test_a_good_robot_scores_strictly_above_0_7(uninterrupted):
+    """stats' fraction of good robots counts best fitness > 0.7 (the paper's "above 0.7"):
+    the run's history with one cell's two bests set to 0.7 and 0.7001 gives 0.5, and the
+    medians follow the values set."""
+    from bnjax import report, rundir
+
+    full, _ = uninterrupted
+    exp, hist, _ = rundir.load(full)
+    cell = (hist["bias"] == 0.21) & (hist["encoding"] == "direct") & (hist["sensing.noise"] == 0.0)
+    assert cell.sum() == 2
+    best = hist["best_fitness"].copy()
+    best[cell, -1] = np.float32([0.7, 0.7001])
+    summary, _ = report.statistics(exp, dict(hist, best_fitness=best))
+    row = next(r for r in summary if (r["bias"], r["encoding"], r["noise"]) == (0.21, "direct", 0.0))
+    assert row["frac_above_0.7"] == 0.5 and row["median"] == pytest.approx(0.70005, rel=1e-6)
+
+
 def test_results_csv_rows(uninterrupted):
     full, _ = uninterrupted
     lines = (full / "results.csv").read_text().splitlines()
