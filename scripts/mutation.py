@@ -203,6 +203,8 @@ MUTANTS = [
      "split = jax.vmap(lambda r: jax.random.split(jax.random.fold_in(key, r)))(jnp.arange(m))",
      "split = jax.vmap(lambda r: jax.random.split(jax.random.fold_in(key, r + 1)))(jnp.arange(m))",
      ["tests/test_swarm.py", "tests/test_grid.py"], None),
+    ("report: a robot at 0.7 counts as good", "bnjax/report.py", '"frac_above_0.7": float((x > GOOD).mean())}',
+     '"frac_above_0.7": float((x >= GOOD).mean())}', ["tests/test_cli.py"], None),
 ]
 
 
