@@ -8,8 +8,8 @@ written down as equivalent (it cannot change any result).
 
 Each mutant is (file, the exact text to replace, its replacement, the tests to run). The
 script copies the committed tree into a temporary directory (git worktree-free: a plain
-`git archive` of HEAD), applies one mutant at a time, runs its tests with `pytest -x`, and
-prints a table: caught (by which test) or SURVIVED. Exit status 0 when every mutant that
+`git archive` of HEAD), applies one mutant at a time, runs its tests with `pytest -x`
+(less `DESELECT`), and prints a table: caught (by which test) or SURVIVED. Exit status 0 when every mutant that
 is not marked equivalent was caught.
 """
 
@@ -27,10 +27,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: The export tests, less the one that compares the stored controllers byte for byte with
-#: what the code writes (it would catch every change to the Lua text, whatever it does).
-EXPORT_TESTS = ["tests/test_export.py", "--deselect",
-                "tests/test_export.py::test_stored_controllers_are_what_the_code_writes_from_their_own_settings"]
+#: Tests no mutant run includes: the one that compares the stored controllers byte for byte
+#: with what the code writes would catch every change to the Lua text, whatever it does.
+DESELECT = ["tests/test_export.py::test_stored_controllers_are_what_the_code_writes_from_their_own_settings"]
+EXPORT_TESTS = ["tests/test_export.py"]
 
 # (name, file, old, new, tests, equivalent-because or None)
 MUTANTS = [
@@ -244,7 +244,8 @@ def _run(work: Path, only) -> int:
             continue
         f.write_text(src.replace(old, new))
         t0 = time.time()
-        r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
+        deselect = [a for d in DESELECT for a in ("--deselect", d)]
+        r = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *deselect, *tests],
                            cwd=work, capture_output=True, text=True)
         f.write_text(src)
         failed = [line.split(" ")[1] for line in r.stdout.splitlines() if line.startswith("FAILED")]

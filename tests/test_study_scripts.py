@@ -100,3 +100,6 @@ def test_every_mutant_of_the_mutation_score_applies_once():
             file, _, func = t.partition("::")
             assert (ROOT / file).is_file(), f"mutant {i}: {file}"
             assert not func or f"def {func.split('[')[0]}(" in (ROOT / file).read_text(), f"mutant {i}: {t}"
+    for t in mutation.DESELECT:  # the tests every mutant run leaves out exist too
+        file, _, func = t.partition("::")
+        assert (ROOT / file).is_file() and f"def {func}(" in (ROOT / file).read_text(), t
