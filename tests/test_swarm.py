@@ -361,3 +361,49 @@ def test_each_robot_accepts_on_its_own_fitness_and_the_arena_keeps_its_best_tria
     assert int(trial.contacts) == 4 and bool(placed.all())
     # the robots' proposal keys are their own: the next candidates differ
     assert not np.array_equal(np.asarray(new.candidate["coupling"][0]), np.asarray(new.candidate["coupling"][2]))
+
+
+def test_measures_count_each_touching_pair_once_and_take_the_nearest_other_base():
+    """Three bases: A and B overlapping by 1 cm, C 0.5 m north of A. One touching pair;
+    the clearances are A: -0.01, B: -0.01 and C: its gap to A (nearer than B), in metres."""
+    from bnjax import dynamics2d
+
+    poses = [(0.0, 0.0, 0.0), (2 * R - 0.01, 0.0, 0.0), (0.0, 0.5, 0.0)]
+    world = dynamics2d.init(poses, ARENA)
+    touching, clearance = swarm.measures(world)
+    p = np.asarray(world.pos, np.float64)
+    gap = lambda i, j: math.hypot(*(p[i] - p[j])) - 2 * R  # noqa: E731
+    assert int(touching) == 1
+    assert gap(0, 2) < gap(1, 2)
+    want = (gap(0, 1) + gap(0, 1) + gap(0, 2)) / 3
+    assert float(clearance) == pytest.approx(want, abs=1e-6) and want == pytest.approx((-0.02 + 0.5 - 2 * R) / 3, abs=1e-6)
+    # all three apart: none touching; one robot alone: (0, 0) by definition
+    apart = dynamics2d.init([(0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (0.0, 0.5, 0.0)], ARENA)
+    assert int(swarm.measures(apart)[0]) == 0
+    one = dynamics2d.init([(0.0, 0.0, 0.0)], ARENA)
+    assert (int(swarm.measures(one)[0]), float(swarm.measures(one)[1])) == (0, 0.0)
+
+
+def test_the_arena_keeps_its_first_best_trial_and_the_start_of_its_last():
+    """Two trials of the same mean fitness: the arena's best stays the first (its start
+    state, genomes and index: a tie does not replace it), and `last_start` is the state the
+    most recent trial started from (the end of the one before), not the state it ended in."""
+    from bnjax.protocol import Protocol
+
+    protocol = Protocol(trials=3, ticks=10, physics="dynamics2d", robots=3, starts=tuple(POSES[:3]))
+    nets, _ = _nets(3, 2)
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *nets)
+    life, c0, _ = swarm.init_life(jax.random.split(jax.random.key(5), 3), stacked, ARENA, protocol, initial_best=0.2)
+    params = jax.vmap(lambda n, c: robot.Params(n, ARENA, c, False, 0.01, 1.0, 0.1, 0.05))(stacked, c0)
+    f = jnp.asarray([0.1, 0.3, 0.25], jnp.float32)
+    s0 = life.sim
+    s1 = swarm.rollout(params, s0, 10)[0]
+    s2 = swarm.rollout(params, s1, 10)[0]
+    first, _ = swarm.decide(life, f, (jnp.int32(0), jnp.float32(0.0)), s1, params, protocol)
+    second, _ = swarm.decide(first, f, (jnp.int32(0), jnp.float32(0.0)), s2, params, protocol)
+    same = lambda a, b: all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
+    assert not same(s0, s1) and not same(s1, s2)
+    assert int(second.top_epoch) == 0 and float(second.top_fitness) == float(jnp.mean(f))
+    assert same(second.top_start, s0) and same(second.top_candidate, life.candidate)
+    assert same(first.last_start, s0) and same(second.last_start, s1) and same(second.sim, s2)
+    assert int(second.robots.epoch[0]) == 2
