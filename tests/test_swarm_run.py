@@ -12,6 +12,7 @@ import pytest
 from bnjax import config as cfg
 from bnjax import grid, robot, rundir, swarm
 from bnjax import network as bn
+from bnjax.constants import FOOTBOT
 
 from cli_helpers import bnjax, check_export_script, kill_during, run_arrays
 
@@ -179,6 +180,23 @@ def test_bad_robot_counts_and_poses_are_refused_naming_the_field():
     assert "arena.starts[0] = [1.0, 1.0]: must be [x, y, heading_degrees]" in msg
     assert "robot.network = 'clones': allowed values are ['own', 'shared']" in _err(robot={"network": "clones"})
     assert "robot.physics = 'box2d': allowed values are ['rule', 'dynamics2d']" in _err(robot={"physics": "box2d"})
+
+
+def test_listed_starts_exactly_2r_apart_are_refused_and_a_micrometre_more_passes():
+    """MODEL.md's clearance: centres *more* than 2R apart. x = 2R from x = 0 differs by 2R
+    exactly in float64 (the config's own arithmetic); so does a body exactly R from a wall."""
+    two_r = 2 * FOOTBOT.radius
+    msg = _err(robot={"count": 2}, arena={"starts": [[0.0, 1.0, 0], [two_r, 1.0, 0]]})
+    assert f"centres {two_r:.4f} m apart; they must be more than 2R = {two_r:.4f} m apart" in msg
+    d = {k: dict(v) for k, v in BASE.items()}
+    d.setdefault("robot", {}).update(count=2)
+    d.setdefault("arena", {}).update(starts=[[0.0, 1.0, 0], [two_r + 1e-6, 1.0, 0]])
+    assert cfg.from_dict(d).cells()[0]["robot.count"] == 2
+    # a body that reaches 1 mm into the central box (half side 0.5 m) is refused, 1 mm clear is not
+    near = 0.5 + FOOTBOT.radius
+    assert "box 4" in _err(robot={"count": 2}, arena={"starts": [[near - 1e-3, 0.0, 0], [-1.0, 1.0, 0]]})
+    d["arena"]["starts"] = [[near + 1e-3, 0.0, 0], [-1.0, 1.0, 0]]
+    assert cfg.from_dict(d).cells()[0]["robot.count"] == 2
 
 
 def test_a_robot_that_finds_no_random_pose_is_refused_naming_it():
