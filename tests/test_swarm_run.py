@@ -71,6 +71,53 @@ def test_several_robots_run_with_per_robot_results(swarm_run):
     assert not (acc == acc[0]).all()
 
 
+def test_results_csv_gives_each_robot_its_arena_s_measures_over_the_last_10_trials(tmp_path):
+    """results.csv of an 11-trial table of count = [1, 2] (one-robot row, then an arena's
+    two robots), full and partial: a robot's row gives its arena's mean contacts and
+    clearance over the last 10 of its trials done; a one-robot row leaves both blank."""
+    import csv
+
+    exp = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 1}, "network": {"n": 40},
+                         "robot": {"physics": "dynamics2d", "count": [1, 2]}, "protocol": {"trials": 11, "ticks": 2},
+                         "arena": {"starts": [[-1.0, 1.0, 0], [1.0, -1.0, 90]]}})
+    rng = np.random.default_rng(0)
+    arena = np.arange(11)[None] * 3 + np.arange(1, 3)[:, None]
+    table = {"n": np.full(3, 40), "bias": np.full(3, 0.5), "encoding": np.array(["direct"] * 3), "replica": np.zeros(3, int),
+             "cell": np.array([0, 1, 1]), "trials": np.full(3, 11), "robot.count": np.array([1, 2, 2]),
+             "robot": np.array([0, 0, 1]), "fitness": rng.random((3, 11), np.float32),
+             "accepted": rng.random((3, 11)) < 0.5, "q": np.ones((3, 11), np.int32),
+             "best_fitness": rng.random((3, 11), np.float32), "program": np.array([0, 1, 1]),
+             "contacts": np.concatenate([np.full((1, 11), -1), arena]).astype(np.int32),
+             "clearance": np.concatenate([np.full((1, 11), np.nan), rng.random((2, 11))]).astype(np.float32)}
+
+    class Run:  # what write_results reads of a `grid.GridRun`
+        batches = []
+
+        def __init__(self, epoch):
+            self.exp, self.epoch = exp, epoch
+
+        def table(self):
+            return table
+
+    for epoch in (11, 7):
+        out = tmp_path / str(epoch)
+        out.mkdir()
+        rundir.write_results(out, Run(epoch))
+        rows = list(csv.DictReader((out / "results.csv").open()))
+        assert [r["robot"] for r in rows] == ["0", "0", "1"] and [r["trials_done"] for r in rows] == [str(epoch)] * 3
+        assert rows[0]["contacts_last10"] == rows[0]["clearance_last10"] == ""  # one robot: no arena measures
+        done = slice(max(0, epoch - 10), epoch)
+        for i in (1, 2):
+            assert rows[i]["contacts_last10"] == f"{table['contacts'][i, done].mean():.6g}"
+            assert rows[i]["clearance_last10"] == f"{table['clearance'][i, done].mean():.6g}"
+        for i in range(3):
+            assert rows[i]["mean_fitness_last10"] == f"{table['fitness'][i, done].mean():.6g}"
+            assert rows[i]["best_fitness"] == f"{table['best_fitness'][i, epoch - 1]:.6g}"
+            assert int(rows[i]["accepted_count"]) == table["accepted"][i, :epoch].sum()
+    assert rows[1]["contacts_last10"] == f"{np.mean(np.arange(7) * 3 + 1):.6g}"  # 7 trials done: all 7
+    assert f"{np.mean(np.arange(1, 11) * 3 + 1):.6g}" != f"{np.mean(np.arange(2, 11) * 3 + 1):.6g}"  # 10 != 9
+
+
 def test_one_robot_cells_equal_a_config_without_the_field(swarm_run, tmp_path):
     """count = 1 of the swept grid is the plain one-robot dynamics2d experiment."""
     tmp, _ = swarm_run
