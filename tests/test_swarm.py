@@ -339,6 +339,24 @@ def test_random_poses_keep_the_clearances_and_robot_0_draws_as_one_robot():
     np.testing.assert_array_equal(np.asarray(p[0], np.float32), np.asarray(jnp.stack(one), np.float32))
 
 
+def test_random_poses_in_a_narrow_ring_keep_1_cm_from_every_wall():
+    """A 2.4 m central box leaves a ring of free centres 8 cm wide, a quarter of it within
+    1 cm of a surface: the robots placed there (10 arenas of 4) all clear every obstacle
+    by R + 1 cm (MODEL.md's clearance; the paper arena's open floor rarely tests it)."""
+    from bnjax.arena import paper_arena as arena_of_box
+
+    ring = arena_of_box(central_box=2.4)
+    boxes, _ = cfg.arena_obstacles(cfg.from_dict({"experiment": {"preset": "paper"},
+                                                  "arena": {"central_box": 2.4, "start_pose": "random"}}).cells()[0])
+    gaps = []
+    for seed in range(10):  # a candidate is free with p ~ 7 %: a robot of 64 tries misses now and then
+        poses, placed = swarm.random_poses(jax.random.split(jax.random.key(seed), 4), ring)
+        gaps += [cfg.free_clearance(float(x), float(y), boxes, [])[0]
+                 for (x, y, _), ok in zip(np.asarray(poses, np.float64), np.asarray(placed)) if ok]
+    assert len(gaps) >= 30 and min(gaps) > R + 0.01 - 1e-6
+    assert min(gaps) < R + 0.015  # the draws come near the 1 cm line: without the clearance some would cross it
+
+
 # --------------------------------------------------------------------------- adaptation
 def test_each_robot_accepts_on_its_own_fitness_and_the_arena_keeps_its_best_trial():
     from bnjax.protocol import Protocol
