@@ -491,7 +491,7 @@ def _arena_top(cells, hist, row) -> tuple[float, bool]:
     the life's first, which may score less). cells: `Experiment.cells()`."""
     _, _, j, m = rundir.arena_of_row(cells, hist, row)
     first = int(row) - j
-    d = int(hist["epochs_done"])
+    d = int(rundir.trials_done(hist)[first])  # the arena's robots share their cell's trials
     top = float(hist["fitness"][first:first + m, :d].astype(np.float64).mean(axis=0).max())
     initial = float(np.float32(cells[int(hist["cell"][row])]["protocol.initial_best"]))
     return top, top > initial

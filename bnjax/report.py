@@ -40,8 +40,7 @@ GOOD = 0.7
 
 def best_performance(hist) -> np.ndarray:
     """float[R]: each replica's best trial fitness over the epochs it has done."""
-    done = np.minimum(int(hist["epochs_done"]), hist["trials"]) if "trials" in hist else \
-        np.full(len(hist["n"]), int(hist["epochs_done"]))
+    done = rundir.trials_done(hist)
     return hist["best_fitness"][np.arange(len(done)), np.maximum(done - 1, 0)]
 
 

@@ -12,7 +12,9 @@ Layout of a run directory:
                    contacts per trial and mean clearance over the last 10 trials]
   history.npz      per robot: n, bias, encoding, replica, cell, program, trials, the
                    other swept fields, [robot]; fitness, accepted, q, best_fitness
-                   [R, trials], [contacts, clearance [R, trials]]; epochs_done
+                   [R, trials], [contacts, clearance [R, trials]]; epochs_done (the
+                   trials of the longest cell: a row of a cell with fewer trials is NaN
+                   after its own, `trials_done`)
   final.npz        per program p: the current and best genomes, and the start state and
                    genome of the last trial and of the best trial (exact replays); with
                    several robots per arena, per arena: the robots' genomes [A, M, ...],
@@ -504,6 +506,17 @@ def load(out: str | Path) -> tuple[cfg.Experiment, dict, dict]:
     return exp, {"epochs_done": np.int64(run.grid.epoch), **t}, meta
 
 
+def trials_done(hist: dict) -> np.ndarray:
+    """int64[R]: the trials each history row has done. A run's `epochs_done` counts the
+    trials of its longest cell; a row of a cell with fewer trials (`protocol.trials`
+    swept) stopped at its own count, and its history columns after it are NaN. Histories
+    written before the "trials" column: every row did `epochs_done`."""
+    done = np.int64(hist["epochs_done"])
+    if "trials" not in hist:
+        return np.full(len(hist["n"]), done, np.int64)
+    return np.minimum(done, np.asarray(hist["trials"], np.int64))
+
+
 def cell_mask(hist: dict, n, encoding, bias, extra: dict | None = None) -> np.ndarray:
     """bool[R]: the rows of one grid cell (extra: other swept fields -> value)."""
     m = (hist["n"] == n) & (hist["encoding"] == encoding) & np.isclose(hist["bias"], bias, rtol=0, atol=1e-12)
@@ -575,7 +588,7 @@ def replay_start(out: str | Path, exp: cfg.Experiment, hist: dict, row: int, whi
         try:
             start = fill(f"{prefix}_start", life.sim)
             genome = fill(f"{prefix}_candidate", life.candidate)
-            epoch = int(f[f"p{p}/top_epoch"][i]) if which == "best" else int(hist["epochs_done"]) - 1
+            epoch = int(f[f"p{p}/top_epoch"][i]) if which == "best" else int(trials_done(hist)[row]) - 1
         except NPZ_DAMAGE as e:
             raise damaged(Path(out) / "final.npz", e) from None
     return apply(params, genome, program.protocol), start, program.protocol.ticks, epoch

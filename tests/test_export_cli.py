@@ -503,3 +503,37 @@ def test_an_annealing_run_exports_and_goes_on_from_the_run_s_epoch(tmp_path):
     assert taken.size and (worse & (log["event"] == "reject")).any(), "worse trials both accepted and rejected"
     cold = export.check_decisions(log, dict(st, temperature=0.0))
     assert cold.first_bad_trial == taken[0] and "annealing at T = 0.0 accepts with probability 0" in cold.reason
+
+
+def test_rows_of_a_cell_with_fewer_trials_export_their_own_last_trial(tmp_path):
+    """`protocol.trials = [1, 3]`: the run's epochs_done is 3, but a row of the 1-trial
+    cell stopped after its one trial (its history's later columns are NaN). Its export
+    starts from its own best (not NaN), a "last" export is its own trial 1, and an
+    annealing controller goes on from its own epoch (epoch0 = 1); the 3-trial row from 3.
+    (config_fuzz seed 27 found the export refusing such a row: "best_fitness = nan".)"""
+    import jax
+
+    from bnjax import export, rundir, robot
+
+    c = tmp_path / "t.toml"
+    c.write_text('[experiment]\nname = "short"\npreset = "paper"\nseed = 2\nreplicas = 1\n[network]\nn = 30\n'
+                 '[protocol]\ntrials = [1, 3]\nticks = 20\nacceptance = "anneal"\ntemperature = 0.5\n'
+                 'schedule = "linear"\nschedule_steps = 4\n')
+    r = bnjax("run", str(c), "--out", str(tmp_path / "run"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    exp, hist, _ = rundir.load(tmp_path / "run")
+    assert int(hist["epochs_done"]) == 3 and rundir.trials_done(hist).tolist() == hist["trials"].tolist()
+    short, long_ = (int(np.flatnonzero(hist["trials"] == t)[0]) for t in (1, 3))
+    assert np.isnan(hist["best_fitness"][short, 1:]).all()
+    for row, own in ((short, 1), (long_, 3)):
+        params, start, ticks, epoch = rundir.replay_start(tmp_path / "run", exp, hist, row, "last")
+        assert epoch == own - 1
+        f = robot.rollout(params, start, ticks)[1]
+        assert float(f) == float(hist["fitness"][row, epoch])
+        d, = export.export_run(tmp_path / "run", [row], tmp_path / f"adapt{row}", mode="adapt", noise=0.0)
+        st = export.controller_settings((d / export.CONTROLLER_FILE).read_text())
+        assert st["epoch0"] == own and st["best_fitness"] == float(hist["best_fitness"][row, own - 1])
+        d, = export.export_run(tmp_path / "run", [row], tmp_path / f"last{row}", trial="last")
+        info = json.loads((d / export.EXPORT_INFO).read_text())
+        assert info["trial_index"] == own - 1 and info["fitness_in_bnjax"] == float(hist["fitness"][row, own - 1])
+    assert jax.tree.leaves(params)  # the long row's replay params were built

@@ -339,6 +339,26 @@ def test_analyse_measures_each_robot_of_a_shared_arena_on_its_own_streams(swarm_
     assert rows[5]["sensitivity_open"] == pytest.approx(float(analysis.average_sensitivity(p0.network)), rel=1e-6)
 
 
+def test_the_arena_best_of_a_cell_with_fewer_trials_reads_its_own_trials():
+    """`protocol.trials = [2, 4]` with 2 robots an arena: the 2-trial arena's history is NaN
+    after its trials. Its best mean trial is read from its own 2 (it once came out NaN,
+    "not beaten", and analyse refused an arena whose best trial was not its first)."""
+    from bnjax import analyse
+
+    exp = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 1}, "protocol": {"trials": [2, 4]},
+                         "robot": {"physics": "dynamics2d", "count": 2}, "arena": {"start_pose": "random"}})
+    cells = exp.cells()
+    assert [c["protocol.trials"] for c in cells] == [2, 4]
+    nan = np.nan
+    fitness = np.array([[0.1, 0.5, nan, nan], [0.3, 0.2, nan, nan], [0.1, 0.2, 0.3, 0.9], [0.1, 0.2, 0.5, 0.1]])
+    hist = {"epochs_done": np.int64(4), "n": np.full(4, 100), "trials": np.array([2, 2, 4, 4]),
+            "program": np.array([0, 0, 1, 1]), "cell": np.array([0, 0, 1, 1]), "fitness": fitness.astype(np.float32)}
+    for row in (0, 1):
+        top, beaten = analyse._arena_top(cells, hist, row)
+        assert top == pytest.approx(0.35) and beaten  # trial 2: (0.5 + 0.2) / 2 > the initial best 0
+    assert analyse._arena_top(cells, hist, 3)[0] == pytest.approx(0.5)  # trial 4 of the long arena
+
+
 def test_swarm_correlations_take_an_arena_as_one_sample(swarm_run, swarm_analysis):
     import csv
 
