@@ -102,6 +102,41 @@ def test_one_row_per_replica_with_finite_measures(run, analysed):
         assert (out / name) in paths and (out / name).stat().st_size > 0
     corr = _table(out / "correlations.csv")
     assert {c["measure"] for c in corr} >= {"sensitivity_open", "phi"}
+    # every correlation is scipy's Spearman rho of the measure against best performance over
+    # the facet's replicas whose measure is finite
+    from scipy.stats import spearmanr
+
+    table = _table(out / "analysis.csv")
+    for c in corr:
+        sel = [r for r in table if r["encoding"] == c["encoding"] and r["n"] == c["n"]]
+        x = np.array([float(r[c["measure"]]) for r in sel])
+        y = np.array([float(r["best_performance"]) for r in sel])
+        ok = np.isfinite(x) & np.isfinite(y)
+        assert int(c["replicas"]) == ok.sum()
+        if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(y[ok]) == 0:
+            assert c["rho"] == c["p_value"] == "nan"
+        else:
+            want = spearmanr(x[ok], y[ok])
+            assert float(c["rho"]) == pytest.approx(want.statistic, rel=1e-8, abs=1e-12)
+            assert float(c["p_value"]) == pytest.approx(want.pvalue, rel=1e-8, abs=1e-300)
+
+
+def test_a_correlation_leaves_out_the_replicas_without_the_measure():
+    """A measure that is NaN for a replica (e.g. no uncapped attractor start) leaves that
+    replica out of its correlation, and the count says so; fewer than 3 left, or a
+    constant column: NaN."""
+    from scipy.stats import spearmanr
+
+    from bnjax import analyse
+
+    x = [1.0, 2.0, math.nan, 4.0, 5.0, 3.5]
+    y = [0.2, 0.1, 0.3, 0.5, 0.4, 0.9]
+    rho, p, n = analyse._spearman(x, y)
+    want = spearmanr([1.0, 2.0, 4.0, 5.0, 3.5], [0.2, 0.1, 0.5, 0.4, 0.9])
+    assert n == 5 and rho == pytest.approx(want.statistic) and p == pytest.approx(want.pvalue)
+    assert math.isnan(analyse._spearman([1.0, math.nan, 2.0, math.nan], [1, 2, 3, 4])[0])
+    assert analyse._spearman([1.0, math.nan, 2.0, math.nan], [1, 2, 3, 4])[2] == 2
+    assert math.isnan(analyse._spearman([1.0, 1.0, 1.0, 1.0], [1, 2, 3, 4])[0])
 
 
 def test_measures_equal_direct_calls_on_the_same_replay(run, analysed):
