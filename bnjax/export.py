@@ -2299,7 +2299,8 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
         cell = exp.cells()[int(hist["cell"][row])]
         adapt = adapt_settings(program.protocol) if mode == "adapt" else {}
         adapt.pop("ticks", None)  # passed below (the trial's own length, equal to the protocol's)
-        adapt.update(_anneal_state(adapt, cell, hist, row))
+        done = int(rundir.trials_done(hist)[row])  # the row's own trials (a swept protocol.trials)
+        adapt.update(_anneal_state(adapt, cell, done))
         pose = (float(start.pos[0]) + float(start.pos_lo[0]), float(start.pos[1]) + float(start.pos_lo[1]),
                 float(start.heading) + float(start.heading_lo))
         level = float(params.noise) if noise is None else float(noise)
@@ -2309,7 +2310,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
                               source=f"{run_dir} row {row}, trial {epoch + 1} ({trial})",
                               saturation=float(params.saturation), threshold=float(params.threshold),
                               wheel_speed=float(params.wheel_speed),
-                              best_fitness=float(hist["best_fitness"][row, int(rundir.trials_done(hist)[row]) - 1]),
+                              best_fitness=float(hist["best_fitness"][row, done - 1]),
                               reach=open_reach(cell, float(params.wheel_speed)), random_seed=argos_seed,
                               **adapt, **({"random": random} if mode == "adapt" else {}))
         info = {"run": str(run_dir), "row": row, "n": int(hist["n"][row]), "bias": float(hist["bias"][row]),
@@ -2335,18 +2336,14 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
     return [d for d, *_ in planned]
 
 
-def _anneal_state(adapt: dict, cell: dict, hist: dict, row: int) -> dict:
+def _anneal_state(adapt: dict, cell: dict, done: int) -> dict:
     """An annealing controller's run-dependent settings: the robot's temperature T0 (the
-    cell's `protocol.temperature`, as `grid.make_batch` gives each robot) and the epochs
-    history row `row` has decided (`epoch0`: the schedule goes on from there, as the best
-    so far does; a row of a cell with fewer trials than the run's longest stopped at its
-    own, `rundir.trials_done`); {} for a greedy rule."""
-    from bnjax import rundir
-
+    cell's `protocol.temperature`, as `grid.make_batch` gives each robot) and the trials
+    its history row has decided (`epoch0` = done, `rundir.trials_done`: the schedule goes
+    on from there, as the best so far does); {} for a greedy rule."""
     if adapt.get("acceptance") != "anneal":
         return {}
-    return {"temperature": float(np.float32(cell["protocol.temperature"])),
-            "epoch0": int(rundir.trials_done(hist)[row])}
+    return {"temperature": float(np.float32(cell["protocol.temperature"])), "epoch0": int(done)}
 
 
 def open_reach(cell: dict, wheel_speed: float) -> float:
@@ -2375,7 +2372,8 @@ def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: 
     cell = exp.cells()[int(hist["cell"][first])]
     adapt = adapt_settings(program.protocol) if mode == "adapt" else {}
     adapt.pop("ticks", None)
-    adapt.update(_anneal_state(adapt, cell, hist, first))
+    done = int(rundir.trials_done(hist)[first])  # the arena's robots share their cell's trials
+    adapt.update(_anneal_state(adapt, cell, done))
     m = len(rows)
     one = [jax.tree.map(lambda x, j=j: np.asarray(x[j]), params) for j in range(m)]
     st = start.robots
@@ -2385,7 +2383,7 @@ def _plan_arena(run_dir: Path, exp, hist: dict, rows: list[int], out, *, trial: 
     if noise is None and len(levels) > 1:  # a cell's field: the same for its robots
         raise ValueError(f"rows {first}-{last}: the robots' noise levels differ ({sorted(levels)}); give --noise")
     level = levels.pop() if noise is None else float(noise)
-    e_last = int(rundir.trials_done(hist)[first]) - 1  # the arena's robots share their cell's trials
+    e_last = done - 1
     texts = {}
     for j, (p, r) in enumerate(zip(one, rows)):
         texts[robot_file(CONTROLLER_FILE, j)] = lua_controller(

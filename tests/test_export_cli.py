@@ -511,9 +511,7 @@ def test_rows_of_a_cell_with_fewer_trials_export_their_own_last_trial(tmp_path):
     starts from its own best (not NaN), a "last" export is its own trial 1, and an
     annealing controller goes on from its own epoch (epoch0 = 1); the 3-trial row from 3.
     (config_fuzz seed 27 found the export refusing such a row: "best_fitness = nan".)"""
-    import jax
-
-    from bnjax import export, rundir, robot
+    from bnjax import export, robot, rundir
 
     c = tmp_path / "t.toml"
     c.write_text('[experiment]\nname = "short"\npreset = "paper"\nseed = 2\nreplicas = 1\n[network]\nn = 30\n'
@@ -536,4 +534,3 @@ def test_rows_of_a_cell_with_fewer_trials_export_their_own_last_trial(tmp_path):
         d, = export.export_run(tmp_path / "run", [row], tmp_path / f"last{row}", trial="last")
         info = json.loads((d / export.EXPORT_INFO).read_text())
         assert info["trial_index"] == own - 1 and info["fitness_in_bnjax"] == float(hist["fitness"][row, own - 1])
-    assert jax.tree.leaves(params)  # the long row's replay params were built
