@@ -320,9 +320,6 @@ class GridRun:
     def trials(self) -> int:
         return max(b.trials for b in self.batches)
 
-    def steps_per_epoch(self, epoch: int) -> int:
-        return sum(b.total * b.program.robots * b.program.protocol.ticks for b in self.batches if epoch < b.trials)
-
     def chunk_fn(self, program: Program, epochs: int):
         """The jitted chunk of `epochs` epochs of a program, each device on its own rows,
         in cache-sized blocks of rows (`run.block_robots`, `bnjax.blocks`)."""

@@ -65,6 +65,14 @@ def test_sigkill_then_resume_is_bit_identical(uninterrupted, tmp_path):
     assert a.keys() == b.keys()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    # the robot-steps the time goals divide by: the killed session's and the resumed
+    # session's add up to the plan, as in the uninterrupted run (8 cells: 2 biases x 2
+    # encodings x 2 noise levels; x 2 replicas x 12 trials x 60 ticks)
+    import json
+
+    for d in (full, run):
+        meta = json.loads((d / "metadata.json").read_text())
+        assert meta["robot_steps_done"] == meta["robot_steps_total"] == 8 * 2 * 12 * 60, d
 
 
 def test_resume_refuses_changed_config(uninterrupted, tmp_path):

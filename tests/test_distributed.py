@@ -3,6 +3,7 @@ run through the CLI giving the one-process numbers bit for bit. The larger check
 processes, SIGKILL of one process, a resume with another process count) are in
 scripts/distributed_check.py."""
 
+import json
 import os
 import socket
 import subprocess
@@ -15,6 +16,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from bnjax import config as cfg_mod
 from bnjax import distributed
 from bnjax.distributed import DistributedError, Share, check_args, rendezvous
 from bnjax.grid import share_rows
@@ -139,8 +141,6 @@ def test_a_failed_status_carries_the_error_class_and_its_bases():
     """What `report_status` publishes for a failure: the class names, most derived first
     (so a subclass of ConfigError still reads as one), and the message; a value that is
     not this format (another bnjax version) comes back as it was, type unknown."""
-    import json
-
     from bnjax.config import ConfigError
 
     class Narrower(ConfigError):
@@ -229,13 +229,14 @@ def _one_and_two_processes_agree(tmp_path, text: str) -> dict:
             assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
         else:
             assert a[k] == b[k], k
+    # the robot-steps of the whole grid, not of process 0's share (the time goals divide by them)
+    meta = json.loads((tmp_path / "two" / "metadata.json").read_text())
+    assert meta["robot_steps_done"] == meta["robot_steps_total"] == cfg_mod.load(cfg).robot_steps
     return a
 
 
 def test_two_processes_give_the_one_process_numbers(tmp_path):
     _one_and_two_processes_agree(tmp_path, CONFIG.format(seed=5))
-    import json
-
     meta = json.loads((tmp_path / "two" / "metadata.json").read_text())
     assert meta["status"] == "finished" and meta["process_count"] == 2 and meta["device_count"] == 2
 

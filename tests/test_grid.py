@@ -264,6 +264,13 @@ def test_trials_axis_pads_history():
     short = np.flatnonzero(t["trials"] == 2)[0]
     assert np.isnan(t["fitness"][short, 2:]).all() and np.isfinite(t["fitness"][short, :2]).all()
     assert np.isfinite(t["fitness"][np.flatnonzero(t["trials"] == 4)[0]]).all()
+    # chunks of 3 epochs: the 2-trial cell ends inside the first chunk, whose robot-steps
+    # count its 2 trials, not 3; the second chunk has the 4-trial cell alone
+    g = grid.GridRun(e)
+    chunks = [(epoch, steps) for epoch, steps, _ in g.chunks(chunk_epochs=3)]
+    ticks = e.cells()[0]["protocol.ticks"]
+    assert chunks == [(3, (2 + 3) * ticks), (4, 1 * ticks)]
+    assert sum(s for _, s in chunks) == e.robot_steps == (2 + 4) * ticks
 
 
 # ------------------------------------------------------------------ a user's own mechanism

@@ -497,6 +497,7 @@ def test_signals_stop_cleanly_and_resume_finishes(tmp_path, sig, code, word):
         # the resumed session's times add to the first session's
         for k in ("elapsed_s", "cpu_s"):
             assert after[k] > before[k] > 0.0
+        assert 0 < before["robot_steps_done"] < after["robot_steps_done"] == after["robot_steps_total"]
 
 
 def test_bad_environment_and_plans_that_cannot_fit(tmp_path):
