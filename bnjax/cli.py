@@ -124,8 +124,8 @@ def main(argv=None) -> int:
                        help="take processes, index and coordinator from the cluster (JAX's detection: SLURM, "
                             "Open MPI, ...)")
         g.add_argument("--timeout", type=int, default=None,
-                       help="seconds to wait for the coordinator and the other processes before giving up "
-                            "(default 60)")
+                       help="seconds (a whole number in [1, 86400]) to wait for the coordinator and the other "
+                            "processes before giving up, at the start and while they build their shares (default 60)")
     p_exp = sub.add_parser("export", help="export replicas of a finished run to ARGoS (.argos + Lua)")
     p_exp.add_argument("dir")
     p_exp.add_argument("--replica", required=True,

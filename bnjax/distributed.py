@@ -41,6 +41,11 @@ ENV_COORDINATOR = "BNJAX_COORDINATOR"
 #: it gives up with an error; also the heartbeat timeout after which the survivors of a
 #: killed process stop instead of waiting at the next checkpoint for ever.
 DEFAULT_TIMEOUT_S = 60
+#: The longest timeout accepted (a day): a larger one is more likely a typo than a wait.
+MAX_TIMEOUT_S = 86_400
+#: The timeout `initialize` was given: every later wait for the other processes
+#: (`agree`, `report_status`) uses it unless told otherwise.
+_SESSION = {"timeout_s": DEFAULT_TIMEOUT_S}
 
 
 class DistributedError(RuntimeError):
@@ -110,6 +115,12 @@ def resolve(processes=None, process_id=None, coordinator=None) -> tuple[int | No
     return processes, process_id, coordinator
 
 
+def check_timeout(timeout_s) -> None:
+    """Refuse a timeout that is not a whole number of seconds in [1, MAX_TIMEOUT_S]."""
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, int) or not 1 <= timeout_s <= MAX_TIMEOUT_S:
+        raise DistributedError(f"timeout = {timeout_s!r}: must be a whole number of seconds in [1, {MAX_TIMEOUT_S}]")
+
+
 def check_args(processes, process_id, coordinator) -> None:
     """Refuse a process count, index or coordinator address that cannot work, naming it."""
     if processes is not None and (not isinstance(processes, int) or processes < 1):
@@ -140,15 +151,18 @@ def initialize(processes=None, process_id=None, coordinator=None, timeout_s: int
       processes, process_id, coordinator: the process count, this process's index in
         [0, processes) and the coordinator's host:port (process 0 serves it); None takes
         them from BNJAX_PROCESSES / BNJAX_PROCESS_ID / BNJAX_COORDINATOR.
-      timeout_s: seconds to wait for the coordinator and the other processes; past it,
-        a DistributedError (never a hang).
+      timeout_s: seconds (an integer in [1, MAX_TIMEOUT_S]) to wait for the coordinator
+        and the other processes; past it, a DistributedError (never a hang). The later
+        waits of the run (`agree`, `report_status`) use it too.
       cluster: with no count given anywhere, let JAX detect the cluster (SLURM, Open
         MPI, ...) and take everything from it.
     Returns:
       (process count, this process's index).
     """
+    check_timeout(timeout_s)
     processes, process_id, coordinator = resolve(processes, process_id, coordinator)
     check_args(processes, process_id, coordinator)
+    _SESSION["timeout_s"] = timeout_s
     if jax.distributed.is_initialized():
         return jax.process_count(), jax.process_index()
     local_ids = None
@@ -270,11 +284,14 @@ def rendezvous(coordinator: str, processes: int, process_id: int, timeout_s: flo
 _USES: dict[str, int] = {}
 
 
-def _exchange(name: str, value: str, timeout_s: int) -> list[str]:
+def _exchange(name: str, value: str, timeout_s: int | None) -> list[str]:
     """Every process's `value` for `name` (in process order), through the coordinator's
-    key-value store (the client orbax's barriers use too)."""
+    key-value store (the client orbax's barriers use too); timeout_s None: the one
+    `initialize` was given."""
     from jax._src import distributed as _dist
 
+    if timeout_s is None:
+        timeout_s = _SESSION["timeout_s"]
     client = _dist.global_state.client
     use = _USES.get(name, 0)
     _USES[name] = use + 1
@@ -290,11 +307,11 @@ def _exchange(name: str, value: str, timeout_s: int) -> list[str]:
     return values
 
 
-def report_status(what: str, error: BaseException | None, timeout_s: int = DEFAULT_TIMEOUT_S) -> None:
+def report_status(what: str, error: BaseException | None, timeout_s: int | None = None) -> None:
     """Tell the other processes whether this one managed `what` (error None) or not; a
     process that did raises a DistributedError naming any that did not, with their error
     types in its `failures` (one that did not raises its own error itself). One process:
-    nothing."""
+    nothing. timeout_s: how long to wait for the others (None: `initialize`'s)."""
     if jax.process_count() == 1:
         return
     mine = "ok" if error is None else json.dumps([[c.__name__ for c in type(error).__mro__], str(error)])
@@ -315,11 +332,11 @@ def _status(value: str) -> tuple[tuple[str, ...], str]:
         return ("unknown",), value
 
 
-def agree(name: str, value: str, timeout_s: int = DEFAULT_TIMEOUT_S,
+def agree(name: str, value: str, timeout_s: int | None = None,
           hint: str = "start every process with the same config and run directory") -> None:
     """Every process publishes `value` under `name`; all must be equal, else every process
     raises a DistributedError listing each process's value, then `hint`. One process:
-    nothing."""
+    nothing. timeout_s: how long to wait for the others (None: `initialize`'s)."""
     if jax.process_count() == 1:
         return
     values = _exchange(name, value, timeout_s)
@@ -369,5 +386,5 @@ def local_value(x) -> np.ndarray:
     return np.array(x)
 
 
-__all__ = ["DEFAULT_TIMEOUT_S", "DistributedError", "Share", "agree", "check_args", "initialize", "local_value",
-           "process_mesh", "rendezvous", "replicated", "report_status", "resolve", "share", "to_global"]
+__all__ = ["DEFAULT_TIMEOUT_S", "MAX_TIMEOUT_S", "DistributedError", "Share", "agree", "check_args", "check_timeout",
+           "initialize", "local_value", "process_mesh", "rendezvous", "replicated", "report_status", "resolve", "share", "to_global"]

@@ -77,6 +77,59 @@ def test_bad_process_arguments_are_named(args, words):
     assert words in str(e.value)
 
 
+@pytest.mark.parametrize("timeout", [0, -3, 86_401, 2.5, True, "60"])
+def test_a_timeout_that_is_not_whole_seconds_in_range_is_named(timeout):
+    with pytest.raises(DistributedError) as e:
+        distributed.initialize(2, 0, "127.0.0.1:1234", timeout_s=timeout)
+    assert str(e.value) == f"timeout = {timeout!r}: must be a whole number of seconds in [1, 86400]"
+
+
+def test_the_cli_refuses_a_bad_timeout_before_anything(tmp_path):
+    cfg = tmp_path / "mp.toml"
+    cfg.write_text(CONFIG.format(seed=5))
+    r = subprocess.run([sys.executable, "-m", "bnjax.cli", "run", str(cfg), "--out", str(tmp_path / "run"),
+                        "--timeout", "0"], env=_env(), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert "bnjax run: error: timeout = 0: must be a whole number of seconds in [1, 86400]" in r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+SLOW_PEER = """
+import os, sys, time
+from bnjax import distributed
+pid, port = int(sys.argv[1]), sys.argv[2]
+distributed.initialize(2, pid, f"127.0.0.1:{port}", timeout_s=3)
+if pid == 1:
+    time.sleep(30)  # a peer still building its share
+t0 = time.monotonic()
+try:
+    distributed.agree("config fingerprint", "x")
+except distributed.DistributedError as e:
+    print(f"{time.monotonic() - t0:.2f}|{e}", flush=True)
+    os._exit(3)  # no shutdown barrier with the sleeping peer
+os._exit(0)
+"""
+
+
+def test_the_waits_after_the_start_use_the_given_timeout():
+    """`initialize`'s timeout governs the later waits for the other processes too (here
+    3 s, not the default 60): process 0 stops 3 s after it reaches the agreement that
+    process 1, still asleep, has not."""
+    port = str(free_port())
+    procs = [subprocess.Popen([sys.executable, "-c", SLOW_PEER, str(i), port], env=_env(), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for i in (0, 1)]
+    try:
+        out, err = procs[0].communicate(timeout=120)
+    finally:
+        procs[1].kill()
+        procs[1].communicate()
+    assert procs[0].returncode == 3, err[-3000:]
+    waited, message = out.strip().split("|", 1)
+    assert message == ("process 1 of 2 did not report its config fingerprint within 3 s (not started, stopped, "
+                       "or given another process count)")
+    assert 2.5 <= float(waited) < 10
+
+
 def test_one_process_needs_nothing():
     assert distributed.initialize() == (1, 0)
     assert distributed.share(7) == Share(1, 0, 7)
