@@ -308,6 +308,12 @@ MUTANTS = [
     ("runner: a finished run resumed again gets a new end time", "bnjax/runner.py",
      'was_finished = meta.get("status") == "finished" and g.epoch >= e_total', "was_finished = False",
      ["tests/test_cli.py::test_resume_refuses_another_jax_unless_allowed_and_records_it"], None),
+    ("distributed: the waits after the start keep the default timeout", "bnjax/distributed.py",
+     'timeout_s = _SESSION["timeout_s"]', "timeout_s = DEFAULT_TIMEOUT_S",
+     ["tests/test_distributed.py::test_the_waits_after_the_start_use_the_given_timeout"], None),
+    ("distributed: a timeout of 0 s accepted", "bnjax/distributed.py", "not 1 <= timeout_s <= MAX_TIMEOUT_S",
+     "not 0 <= timeout_s <= MAX_TIMEOUT_S",
+     ["tests/test_distributed.py::test_a_timeout_that_is_not_whole_seconds_in_range_is_named"], None),
 ]
 
 
