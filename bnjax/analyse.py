@@ -806,6 +806,8 @@ def analyse_run(run_dir, out=None, *, rows=None, trials: int = 1, history: int =
     max_steps = _int_setting("max_steps", max_steps, 1, 2**31 - 1)
     seed = _int_setting("seed", seed, 0, 2**32 - 1)
     batch = _int_setting("batch", batch, 1)
+    if internal_nodes is not None:  # its range here; what the samples and networks allow below
+        internal_nodes = _int_setting("internal_nodes", internal_nodes, 2)
     if stop_after is not None:
         stop_after = _int_setting("stop_after", stop_after, 1)
     rows = select_rows(hist, rows)

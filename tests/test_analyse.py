@@ -326,6 +326,10 @@ def test_bad_input_is_refused_with_its_numbers(run, tmp_path):
         analyse_run(run, tmp_path / "c", **{**KW, "internal_nodes": 4})
     with pytest.raises(ValueError, match="internal_nodes = 25: .*at most 20 nodes.*n = 30"):
         analyse_run(run, tmp_path / "c", **{**KW, "internal_nodes": 25})
+    # a value no run allows is named as such, before the sample checks of the other settings
+    # (here history 5, which alone gives the error above)
+    with pytest.raises(ValueError, match=r"^internal_nodes = 1: must be an integer >= 2$"):
+        analyse_run(run, tmp_path / "c", **{**KW, "history": 5, "internal_nodes": 1})
     with pytest.raises(ValueError, match=r"--rows 9.*rows 0..3"):
         analyse_run(run, tmp_path / "d", **{**KW, "rows": "9"})
     with pytest.raises(ValueError, match=r"--rows '3-1': a range A-B needs A <= B"):
