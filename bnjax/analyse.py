@@ -528,12 +528,8 @@ def select_rows(hist: dict, rows) -> list[int]:
         except ValueError as e:
             raise ValueError(str(e).replace("--replica", "--rows")) from None
     else:
-        picked = list(rows)
-    bad = [r for r in picked if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or not 0 <= r < total]
-    if bad or not picked:
-        raise ValueError(f"--rows {bad[0] if bad else '(none)'!r}: the run has rows 0..{total - 1} (one per replica "
-                         "of every cell; see results.csv)")
-    return sorted(set(int(r) for r in picked))
+        picked = rows
+    return sorted(rundir.check_rows(hist, picked, "--rows"))
 
 
 def _check_samples(field, value, measure, n_samples, bins, what, context, **hint):

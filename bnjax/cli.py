@@ -144,8 +144,8 @@ def main(argv=None) -> int:
                             "ARGoS's Lua 5.3 one generator for the process that every run starts alike), or "
                             "argos: each robot's own robot.random, seeded from the experiment's random_seed")
     p_exp.add_argument("--argos-seed", type=int, default=None,
-                       help="ARGoS's random_seed in experiment.argos (its reading noise; --random argos's draws); "
-                            "default: none, ARGoS seeds from the clock")
+                       help="ARGoS's random_seed in experiment.argos (its reading noise; --random argos's draws), "
+                            "in [1, 2^32); default: none, ARGoS seeds from the clock (as it does for 0)")
     p_imp = sub.add_parser("import-log", help="compare an ARGoS log of an exported robot with bnjax")
     p_imp.add_argument("export_dir", help="one replica's (or one arena's) export directory (holding export.json)")
     p_imp.add_argument("--log", default=None, help="the log file (default: EXPORT_DIR/bn_log.csv); for an arena "

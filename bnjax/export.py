@@ -145,6 +145,9 @@ def robot_file(name: str, j: int) -> str:
 
 #: ARGoS's control rate for bnjax's dt = 0.1 s.
 TICKS_PER_SECOND = 10
+#: Why an experiment's random_seed is never 0: ARGoS reads 0 as "no seed" and seeds from
+#: the clock (CSimulator::InitFramework, src/core/simulator/simulator.cpp).
+ARGOS_SEED_ZERO = "ARGoS takes random_seed 0 to mean: seed from the clock"
 #: Height (m) of the exported boxes and cylinders (the released file's walls).
 OBSTACLE_HEIGHT = 0.2
 #: Version of the log format (first header line).
@@ -367,8 +370,9 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
     ET.SubElement(fw, "system", threads="0")
     exp = {"length": length, "ticks_per_second": str(TICKS_PER_SECOND)}
     if random_seed is not None:
-        if not isinstance(random_seed, (int, np.integer)) or random_seed < 0 or random_seed >= 2**32:
-            raise ValueError(f"random_seed = {random_seed!r}: must be an integer in [0, 2^32)")
+        if isinstance(random_seed, bool) or not isinstance(random_seed, (int, np.integer)) \
+                or not 1 <= random_seed < 2**32:
+            raise ValueError(f"random_seed = {random_seed!r}: must be an integer in [1, 2^32) ({ARGOS_SEED_ZERO})")
         exp["random_seed"] = str(int(random_seed))
     ET.SubElement(fw, "experiment", exp)
 
@@ -2242,7 +2246,7 @@ def pick_rows(hist: dict, spec: str) -> list[int]:
         if hi < lo:
             raise ValueError(f"--replica {part.strip()!r}: a range A-B needs A <= B")
         rows.extend(range(lo, hi + 1))
-    return rows
+    return list(dict.fromkeys(rows))  # a row given twice is exported once
 
 
 def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str = "fixed", noise=None,
@@ -2274,8 +2278,10 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
         raise ValueError(f"random = {random!r}: only mode 'adapt' draws random numbers (the coupling of mode "
                          f"{mode!r} is fixed)")
     if argos_seed is not None and (isinstance(argos_seed, bool) or not isinstance(argos_seed, (int, np.integer))
-                                   or not 0 <= argos_seed < 2**32):
-        raise ValueError(f"argos_seed = {argos_seed!r}: ARGoS's random_seed must be an integer in [0, 2^32)")
+                                   or not 1 <= argos_seed < 2**32):
+        raise ValueError(f"argos_seed = {argos_seed!r}: ARGoS's random_seed must be an integer in [1, 2^32) "
+                         f"({ARGOS_SEED_ZERO})")
+    rows = rundir.check_rows(hist, rows, "row")
     cells = exp.cells()
     for row in rows:  # a config value the controller cannot drive: named by its field, before any work
         cell = cells[int(hist["cell"][row])]

@@ -517,6 +517,19 @@ def trials_done(hist: dict) -> np.ndarray:
     return np.minimum(done, np.asarray(hist["trials"], np.int64))
 
 
+def check_rows(hist: dict, rows, name: str) -> list[int]:
+    """`rows` as distinct ints in the order given (a repeat dropped), after refusing an
+    empty list or any row that is not an integer in [0, rows of the history) (a negative
+    row would count from the end), named as `name` (the flag that gave it)."""
+    total = len(hist["n"])
+    rows = list(rows)
+    bad = [r for r in rows if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or not 0 <= r < total]
+    if bad or not rows:
+        raise ValueError(f"{name} {bad[0] if bad else '(none)'!r}: the run has rows 0..{total - 1} (one per replica "
+                         "of every cell; see results.csv)")
+    return list(dict.fromkeys(int(r) for r in rows))
+
+
 def cell_mask(hist: dict, n, encoding, bias, extra: dict | None = None) -> np.ndarray:
     """bool[R]: the rows of one grid cell (extra: other swept fields -> value)."""
     m = (hist["n"] == n) & (hist["encoding"] == encoding) & np.isclose(hist["bias"], bias, rtol=0, atol=1e-12)

@@ -742,6 +742,11 @@ def test_custom_arena_experiment():
     assert root.find("framework/experiment").get("length") == "2.1"
     assert root.find("framework/experiment").get("random_seed") == "42"
     assert root.find("visualization/qt-opengl") is not None
+    # ARGoS seeds from the clock when random_seed is 0 (CSimulator::InitFramework): never written
+    for bad in (0, -1, 2**32, True):
+        with pytest.raises(ValueError, match=rf"^random_seed = {bad!r}: must be an integer in \[1, 2\^32\) "
+                                             r"\(ARGoS takes random_seed 0 to mean: seed from the clock\)$"):
+            export.argos_experiment(arena, trials=3, ticks=7, pose=pose, random_seed=bad)
 
 
 def test_an_open_arena_holds_the_robots_reach():

@@ -4,6 +4,7 @@ from the exported start (a stand-in for ARGoS), writes a log that import-log acc
 
 import dataclasses
 import json
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -122,6 +123,21 @@ def test_export_bad_input(run, tmp_path):
     (partial / "metadata.json").write_text(json.dumps(meta))
     r = bnjax("export", str(partial), "--replica", "0", "--out", str(tmp_path / "y"))
     assert r.returncode == 2 and "the run is not finished" in r.stderr
+
+
+def test_export_run_takes_rows_of_the_run_only_and_each_once(run, tmp_path):
+    """The Python API refuses what the CLI's row parser cannot give: a negative row
+    (numpy would have read it from the end and written row-1 with the last row's robot),
+    one past the end, a bool, a float, no row at all; a row given twice is exported once,
+    in the order given."""
+    from bnjax import export, rundir
+
+    for rows, shown in (([-1], "-1"), ([3], "3"), ([True], "True"), ([0.0], "0.0"), ([], "'(none)'")):
+        with pytest.raises(ValueError, match=rf"^row {re.escape(shown)}: the run has rows 0\.\.2 \(one per replica"):
+            export.export_run(run, rows, tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+    assert export.pick_rows(rundir.load(run)[1], "2,0-2,2") == [2, 0, 1]
+    assert export.export_run(run, [2, 0, 2], tmp_path / "y") == [tmp_path / "y" / "row2", tmp_path / "y" / "row0"]
 
 
 def test_export_adapt_mode_from_the_cli(run, tmp_path):
@@ -326,7 +342,13 @@ def test_export_random_source_and_argos_seed_from_the_cli(run, tmp_path):
     assert r.returncode == 2 and "random = 'argos': only mode 'adapt' draws random numbers" in r.stderr
     assert not (tmp_path / "b").exists()
     r = bnjax("export", str(run), "--replica", "0", "--out", str(tmp_path / "b"), "--argos-seed", "-1")
-    assert r.returncode == 2 and "argos_seed = -1: ARGoS's random_seed must be an integer in [0, 2^32)" in r.stderr
+    assert r.returncode == 2 and "argos_seed = -1: ARGoS's random_seed must be an integer in [1, 2^32)" in r.stderr
+    # 0 would be written as random_seed="0", which ARGoS reads as no seed (the clock's)
+    r = bnjax("export", str(run), "--replica", "0", "--out", str(tmp_path / "b"), "--argos-seed", "0")
+    assert r.returncode == 2 and r.stderr.strip().endswith(
+        "argos_seed = 0: ARGoS's random_seed must be an integer in [1, 2^32) (ARGoS takes random_seed 0 to mean: "
+        "seed from the clock)")
+    assert not (tmp_path / "b").exists()
     plain = export.export_run(run, [0], tmp_path / "c", mode="adapt")[0]
     assert "Lua's `math.random`, as the authors' controller does" in (plain / export.README_FILE).read_text()
 
