@@ -148,7 +148,9 @@ def _markdown(exp, meta, summary, tests, done) -> str:
     lines = [f"# {exp.name}: statistics", "",
              f"Preset `{exp.preset}`, seed {exp.seed}, mechanism `{exp['mechanism.name']}`, acceptance "
              f"`{exp['protocol.acceptance']}`, arena `{exp['arena.layout']}` ({len(exp['arena.boxes'])} extra boxes, "
-             f"{len(exp['arena.cylinders'])} cylinders), {done}/{exp.trials} trials, replicas per cell: "
+             f"{len(exp['arena.cylinders'])} cylinders), {done}/{exp.trials} trials"
+             f"{' (the longest cell; each cell stops at its own protocol.trials)' if 'protocol.trials' in exp.axes else ''}"
+             ", replicas per cell: "
              f"{len(exp.replica_indices())}. Swept: {axes}. Status: {meta.get('status')}. "
              "Best performance = best trial fitness of a replica's life." + (
                  " Several robots per arena: a replica is an arena, its value its robots' mean best performance "

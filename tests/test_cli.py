@@ -213,6 +213,19 @@ def _check_statistics(run, rep):
     assert 0 < max(fractions) and min(fractions) < 1, "the run should have cells on both sides of 0.7"
 
 
+def test_the_report_of_a_swept_trials_run_says_whose_trial_count_it_gives():
+    """A run sweeping protocol.trials counts the epochs of its longest cell; the report's
+    header says so, rather than "3/3 trials" as if every cell had 3 (no compute)."""
+    from bnjax import config as cfg
+    from bnjax import report
+
+    swept = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 2}, "protocol": {"trials": [2, 3]}})
+    text = report._markdown(swept, {"status": "finished"}, [], [], 3)
+    assert ", 3/3 trials (the longest cell; each cell stops at its own protocol.trials), replicas per cell: 2." in text
+    one = cfg.from_dict({"experiment": {"preset": "paper", "replicas": 2}, "protocol": {"trials": 3}})
+    assert ", 3/3 trials, replicas per cell: 2." in report._markdown(one, {"status": "finished"}, [], [], 3)
+
+
 def test_help_explains_commands():
     r = bnjax("--help")
     assert r.returncode == 0
