@@ -37,9 +37,11 @@ For each config:
     first and resumed from its checkpoint (`Run.create`, `execute(stop_after=1)`,
     `Run.open`): results.csv, history.npz and final.npz must equal the CLI run's bit for
     bit (--no-resume-check skips it).
-  * Then `bnjax report`, `bnjax analyse` and `bnjax export --replica 0` run on the
-    finished directory (--post): each must exit 0, or 2 with its own message; exit 1 (a
-    traceback, or an analysis replay that misses the stored fitness) is a failure. A
+  * Then `bnjax report`, `bnjax analyse --rows 0 --history 1` (small searches; run again
+    with the --trials its refusal names when a trial is too short, up to 200) and `bnjax
+    export --replica 0` run on the finished directory (--post): each must exit 0, or 2
+    with its own message; exit 1 (a traceback, or an analysis replay that misses the
+    stored fitness) is a failure. A
     written export is exported again with `--mode adapt`, and both are run by
     scripts/check_export.py's stand-in for ARGoS (the controllers in lupa, closed loop in
     mode adapt) for up to three trials: every log must match bnjax tick for tick and,
@@ -626,17 +628,46 @@ POST = ["report", "analyse", "export"]
 POST_REFUSALS: list[str] = []
 
 
+#: analyse's settings in the fuzzer: row 0 alone, history 1 and small searches, so that the
+#: replay of the row's best trial (which must give its stored fitness: exit 1 otherwise) and
+#: the measures run on tiny runs too (with the default history 2 nearly every tiny run was
+#: refused for too few samples, and analyse's replays went unchecked: seeds up to 29).
+ANALYSE_ARGS = ["--rows", "0", "--history", "1", "--derrida-samples", "20", "--attractor-starts", "5",
+                "--max-steps", "500", "--no-progress"]
+#: At most this many trials replayed to give analyse the samples it asks for.
+ANALYSE_MAX_TRIALS = 200
+
+
+def analyse_retry(message: str, argv: list[str]) -> list[str] | None:
+    """The analyse command again with the --trials its refusal names ("replay at least
+    --trials N"), when N is at most ANALYSE_MAX_TRIALS and more than the command gave;
+    None otherwise."""
+    m = re.search(r"replay at least --trials (\d+)", message)
+    given = int(argv[argv.index("--trials") + 1]) if "--trials" in argv else 1
+    if not m or not given < int(m.group(1)) <= ANALYSE_MAX_TRIALS:
+        return None
+    keep = [a for i, a in enumerate(argv) if a != "--trials" and (i == 0 or argv[i - 1] != "--trials")]
+    return [*keep, "--trials", m.group(1)]
+
+
 def post_commands(out: Path, timeout: float) -> list[str]:
     """Problems of `bnjax report / analyse / export` on the finished run `out` (a
-    refusal with a message is no problem; it is kept in POST_REFUSALS)."""
+    refusal with a message is no problem; it is kept in POST_REFUSALS). An analyse refused
+    for too few samples runs again with the trials it names (`analyse_retry`)."""
     argv = {"report": ["report", str(out), "--out", str(out / "report")],
-            "analyse": ["analyse", str(out), "--no-progress"],
+            "analyse": ["analyse", str(out), "--out", str(out / "analysis"), *ANALYSE_ARGS],
             "export": ["export", str(out), "--replica", "0", "--out", str(out / "export")]}
     problems = []
     for name in POST:
         try:
             pr = subprocess.run([PY, "-m", "bnjax.cli", *argv[name]], capture_output=True, text=True,
                                 timeout=timeout, cwd=ROOT)
+            last = (pr.stderr.strip().splitlines() or ["(no stderr)"])[-1]
+            again = analyse_retry(last, argv[name]) if name == "analyse" and pr.returncode == 2 else None
+            if again is not None:
+                POST_REFUSALS.append(last + " (then run with the trials it names)")
+                pr = subprocess.run([PY, "-m", "bnjax.cli", *again], capture_output=True, text=True,
+                                    timeout=timeout, cwd=ROOT)
         except subprocess.TimeoutExpired:
             problems.append(f"bnjax {name}: no result within {timeout} s")
             continue

@@ -103,3 +103,17 @@ def test_every_mutant_of_the_mutation_score_applies_once():
     for t in mutation.DESELECT:  # the tests every mutant run leaves out exist too
         file, _, func = t.partition("::")
         assert (ROOT / file).is_file() and f"def {func}(" in (ROOT / file).read_text(), t
+
+
+def test_the_fuzzer_runs_analyse_again_with_the_trials_its_refusal_names():
+    fuzz = _script("config_fuzz")
+    argv = ["analyse", "d", "--out", "d/analysis", *fuzz.ANALYSE_ARGS]
+    said = ("bnjax analyse: error: history = 1 (trials = 1 of 40 ticks): entropy_rate / active_information: 39 "
+            "samples are too few ...; replay at least --trials 3 (a wheel stream of 102 ticks serves every wheel "
+            "measure), or use a shorter --history")
+    assert fuzz.analyse_retry(said, argv) == [*argv, "--trials", "3"]
+    assert fuzz.analyse_retry(said.replace("--trials 3", "--trials 7"), [*argv, "--trials", "3"]) == \
+        [*argv, "--trials", "7"]
+    assert fuzz.analyse_retry(said, [*argv, "--trials", "3"]) is None  # given already: no loop
+    assert fuzz.analyse_retry(said.replace("--trials 3", f"--trials {fuzz.ANALYSE_MAX_TRIALS + 1}"), argv) is None
+    assert fuzz.analyse_retry("bnjax analyse: error: the run is not finished", argv) is None
