@@ -130,10 +130,13 @@ class Lock:
                     self.held = True
                     return self
                 if holder is not None and not self._stale(holder):
+                    elsewhere = (f"; bnjax cannot see from host {_host()} whether it still runs: if it does not (a "
+                                 f"job killed on its node), delete {self.path} and try again"
+                                 if holder.get("host") != _host() else "")
                     raise RunDirError(
                         f"{self.path.parent} is in use: locked by pid {holder.get('pid')} on host "
                         f"{holder.get('host')} since {holder.get('since')} ({holder.get('purpose')}: "
-                        f"{holder.get('command')}); wait for it to finish or stop it") from None
+                        f"{holder.get('command')}); wait for it to finish or stop it{elsewhere}") from None
                 self._take_over()
                 continue
             except OSError as e:

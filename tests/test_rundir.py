@@ -111,6 +111,17 @@ def test_lock_refuses_a_second_process_and_stale_locks_are_taken_over(done, tmp_
     r = bnjax("report", str(run), "--no-gif")  # the holder is gone: a stale lock
     assert r.returncode == 0 and "taking over a stale lock" in r.stderr
     assert not (run / rundir.LOCK).exists()
+    # a lock of another host (a cluster node sharing the file system) is never judged stale
+    # from here; the refusal says what to do when its job is gone
+    (run / rundir.LOCK).write_text(json.dumps({"pid": 4242, "host": "node-17", "since": "t0", "purpose": "run",
+                                               "command": "bnjax run x"}))
+    with pytest.raises(rundir.RunDirError) as e:
+        rundir.Lock(run, "resume").acquire()
+    assert str(e.value) == (f"{run} is in use: locked by pid 4242 on host node-17 since t0 (run: bnjax run x); wait "
+                            f"for it to finish or stop it; bnjax cannot see from host {rundir._host()} whether it "
+                            f"still runs: if it does not (a job killed on its node), delete {run / rundir.LOCK} and "
+                            "try again")
+    assert (run / rundir.LOCK).exists()
 
 
 def test_a_lock_file_being_written_is_waited_for_and_one_left_empty_is_stale(tmp_path, monkeypatch, capsys):
