@@ -117,7 +117,8 @@ def resolve(processes=None, process_id=None, coordinator=None) -> tuple[int | No
 
 def check_timeout(timeout_s) -> None:
     """Refuse a timeout that is not a whole number of seconds in [1, MAX_TIMEOUT_S]."""
-    if isinstance(timeout_s, bool) or not isinstance(timeout_s, int) or not 1 <= timeout_s <= MAX_TIMEOUT_S:
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, np.integer)) \
+            or not 1 <= timeout_s <= MAX_TIMEOUT_S:
         raise DistributedError(f"timeout = {timeout_s!r}: must be a whole number of seconds in [1, {MAX_TIMEOUT_S}]")
 
 
@@ -162,7 +163,7 @@ def initialize(processes=None, process_id=None, coordinator=None, timeout_s: int
     check_timeout(timeout_s)
     processes, process_id, coordinator = resolve(processes, process_id, coordinator)
     check_args(processes, process_id, coordinator)
-    _SESSION["timeout_s"] = timeout_s
+    timeout_s = _SESSION["timeout_s"] = int(timeout_s)
     if jax.distributed.is_initialized():
         return jax.process_count(), jax.process_index()
     local_ids = None
