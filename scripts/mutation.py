@@ -314,6 +314,16 @@ MUTANTS = [
     ("distributed: a timeout of 0 s accepted", "bnjax/distributed.py", "not 1 <= timeout_s <= MAX_TIMEOUT_S",
      "not 0 <= timeout_s <= MAX_TIMEOUT_S",
      ["tests/test_distributed.py::test_a_timeout_that_is_not_whole_seconds_in_range_is_named"], None),
+    ("rundir: a negative row counts from the end", "bnjax/rundir.py",
+     "not isinstance(r, (int, np.integer)) or not 0 <= r < total]",
+     "not isinstance(r, (int, np.integer)) or not -total <= r < total]",
+     ["tests/test_export_cli.py::test_export_run_takes_rows_of_the_run_only_and_each_once"], None),
+    ("export: a row given twice is exported twice", "bnjax/export.py",
+     "return list(dict.fromkeys(rows))  # a row given twice is exported once", "return rows",
+     ["tests/test_export_cli.py::test_export_run_takes_rows_of_the_run_only_and_each_once"], None),
+    ("export: ARGoS random_seed 0 accepted", "bnjax/export.py",
+     "or not 1 <= argos_seed < 2**32):", "or not 0 <= argos_seed < 2**32):",
+     ["tests/test_export_cli.py::test_export_random_source_and_argos_seed_from_the_cli"], None),
 ]
 
 
