@@ -152,7 +152,8 @@ def main(argv=None) -> int:
                        "export, the directory holding its robots' logs bn_log_0.csv, ... (default: EXPORT_DIR)")
     p_rep = sub.add_parser("report", help="figures and statistics of a run directory")
     p_rep.add_argument("dir")
-    p_rep.add_argument("--out", default=None, help="where to write (default DIR/report)")
+    p_rep.add_argument("--out", default=None, help="where to write (default DIR/report): a new or empty directory, or "
+                       "an earlier report's")
     p_rep.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     p_an = sub.add_parser("analyse", help="measure the best coupling of every replica of a finished run")
     p_an.add_argument("dir")

@@ -300,21 +300,33 @@ def trajectories(run_dir: Path, exp, hist, out: Path, gif: bool = True) -> list[
     return paths
 
 
+#: The file every report writes first: a non-empty --out without it is not a report's
+#: directory, and is refused rather than written into.
+REPORT_MARK = "stats.md"
+
+
 def report(run_dir: str | Path, out: str | Path | None = None, gif: bool = True) -> list[Path]:
-    """Write every figure and table of a run; returns the paths written."""
+    """Write every figure and table of a run into `out` (default RUN/report: new, empty,
+    or a report's directory, which is written again); returns the paths written."""
     run_dir = Path(run_dir)
     exp, hist, meta = rundir.load(run_dir)
     out = rundir.check_out(out if out else run_dir / "report")
+    if out.exists():  # a report's directory, written again; never a user's other files
+        entries = [p.name for p in out.iterdir() if not rundir.lock_file(p.name)]
+        if entries and not (out / REPORT_MARK).exists():
+            shown = ", ".join(sorted(entries)[:5]) + (", ..." if len(entries) > 5 else "")
+            raise rundir.RunDirError(f"--out {out} is not empty and holds no {REPORT_MARK} (not a report directory: "
+                                     f"{shown}); give a new or empty directory, or a report's to write it again")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise rundir.RunDirError(f"cannot create {out}: {e.strerror or e}") from None
     done = int(hist["epochs_done"])
     summary, tests = statistics(exp, hist)
+    (out / REPORT_MARK).write_text(_markdown(exp, meta, summary, tests, done))  # first: marks the directory
     _write_csv(out / "stats.csv", summary, ["n", "encoding", "bias", "replicas", "median"])
     _write_csv(out / "wilcoxon.csv", tests, ["n", "encoding", "bias_a", "bias_b", "p_value"])
-    (out / "stats.md").write_text(_markdown(exp, meta, summary, tests, done))
-    paths = [out / "stats.csv", out / "wilcoxon.csv", out / "stats.md"]
+    paths = [out / "stats.csv", out / "wilcoxon.csv", out / REPORT_MARK]
     paths += boxplots(exp, hist, out)
     paths += best_so_far(exp, hist, out)
     if (run_dir / "final.npz").exists():

@@ -213,6 +213,26 @@ def _check_statistics(run, rep):
     assert 0 < max(fractions) and min(fractions) < 1, "the run should have cells on both sides of 0.7"
 
 
+def test_report_writes_a_report_s_directory_again_but_never_into_other_files(uninterrupted, tmp_path):
+    full, _ = uninterrupted
+    mine = tmp_path / "papers"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    (mine / "boxplot_direct.png").write_bytes(b"my figure")
+    r = bnjax("report", str(full), "--out", str(mine), "--no-gif")
+    assert r.returncode == 2
+    assert (f"--out {mine} is not empty and holds no stats.md (not a report directory: boxplot_direct.png, "
+            "notes.txt); give a new or empty directory, or a report's to write it again") in r.stderr
+    assert sorted(p.name for p in mine.iterdir()) == ["boxplot_direct.png", "notes.txt"]
+    assert (mine / "boxplot_direct.png").read_bytes() == b"my figure"
+    again = tmp_path / "again"
+    for _ in range(2):  # new, then a report's directory written again (with a note of the user's kept)
+        r = bnjax("report", str(full), "--out", str(again), "--no-gif")
+        assert r.returncode == 0, r.stderr
+        (again / "notes.txt").write_text("mine")
+    assert (again / "notes.txt").read_text() == "mine" and (again / "stats.md").exists()
+
+
 def test_the_report_of_a_swept_trials_run_says_whose_trial_count_it_gives():
     """A run sweeping protocol.trials counts the epochs of its longest cell; the report's
     header says so, rather than "3/3 trials" as if every cell had 3 (no compute)."""
