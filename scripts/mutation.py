@@ -325,6 +325,9 @@ MUTANTS = [
     ("export: ARGoS random_seed 0 accepted", "bnjax/export.py",
      "or not 1 <= argos_seed < 2**32):", "or not 0 <= argos_seed < 2**32):",
      ["tests/test_export_cli.py::test_export_random_source_and_argos_seed_from_the_cli"], None),
+    ("report: writes into a directory of other files", "bnjax/report.py",
+     "if entries and not (out / REPORT_MARK).exists():", "if False:",
+     ["tests/test_cli.py::test_report_writes_a_report_s_directory_again_but_never_into_other_files"], None),
 ]
 
 
