@@ -48,6 +48,23 @@ from bnjax.sensing import (NOISE_STREAMS, add_noise, binarise, hit_distances, no
 from bnjax.sharding import per_device, shard
 from bnjax.swarm import SwarmLife, SwarmState, SwarmTrial
 
+#: Environment switches read at import, each "0" (the default) or "1"; any other value is
+#: read as "0" with a warning (and the CLI refuses it: `bnjax.cli`).
+CPU_SWITCHES = ("BNJAX_CPU_FMA", "BNJAX_CPU_YNN")
+
+
+def _bad_switches() -> list[str]:
+    """Messages for the CPU_SWITCHES set to a value other than 0 or 1."""
+    return [f"{k} = {_os.environ[k]!r}: must be 0 or 1 (unset: 0)" for k in CPU_SWITCHES
+            if _os.environ.get(k, "0") not in ("0", "1")]
+
+
+if _bad_switches():
+    import warnings as _warnings
+
+    _warnings.warn("; ".join(_bad_switches()) + "; read as 0", stacklevel=2)
+
+
 __all__ = [
     "FOOTBOT",
     "NOISE_STREAMS",

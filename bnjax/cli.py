@@ -52,7 +52,13 @@ def _use_all_cores() -> None:
     """On CPU, XLA runs one program on about one core; the runner shards replicas over
     devices, so the CLI exposes one host device per core (BNJAX_CPU_DEVICES overrides).
     Results do not depend on the device count (tests/test_cli.py). Must run before JAX
-    starts its backend."""
+    starts its backend. Refuses (ValueError) BNJAX_CPU_FMA / BNJAX_CPU_YNN other than 0
+    or 1, which the library only warns about."""
+    import bnjax
+
+    bad = bnjax._bad_switches()
+    if bad:
+        raise ValueError("; ".join(bad))
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
         raw = os.environ.get("BNJAX_CPU_DEVICES")

@@ -515,6 +515,15 @@ def test_bad_environment_and_plans_that_cannot_fit(tmp_path):
     c = _config(tmp_path)
     r = bnjax("run", str(c), "--out", str(tmp_path / "x"), env=dict(os.environ, BNJAX_CPU_DEVICES="lots"))
     assert r.returncode == 2 and "BNJAX_CPU_DEVICES = 'lots': must be an integer in [1, 1024]" in r.stderr
+    # the CPU switches are 0 or 1: 'yes' was read as 0 (off) without a word
+    r = bnjax("run", str(c), "--out", str(tmp_path / "x"), env=dict(os.environ, BNJAX_CPU_YNN="yes"))
+    assert r.returncode == 2 and "bnjax run: error: BNJAX_CPU_YNN = 'yes': must be 0 or 1 (unset: 0)" in r.stderr
+    assert not (tmp_path / "x").exists()
+    lib = subprocess.run([sys.executable, "-c", "import bnjax, os; print(os.environ['XLA_FLAGS'])"], text=True,
+                         capture_output=True, env=dict(os.environ, BNJAX_CPU_FMA="true", XLA_FLAGS=""))
+    assert lib.returncode == 0 and "UserWarning: BNJAX_CPU_FMA = 'true': must be 0 or 1 (unset: 0); read as 0" \
+        in lib.stderr
+    assert lib.stdout.split() == ["--xla_cpu_max_isa=AVX", "--xla_cpu_experimental_ynn_fusion_type="]  # as 0
     huge = tmp_path / "huge.toml"
     huge.write_text(CONFIG.format(bias="0.5", trials=1_000_000).replace("replicas = 2", "replicas = 100000"))
     t = time.time()
