@@ -328,6 +328,9 @@ MUTANTS = [
     ("report: writes into a directory of other files", "bnjax/report.py",
      "if entries and not (out / REPORT_MARK).exists():", "if False:",
      ["tests/test_cli.py::test_report_writes_a_report_s_directory_again_but_never_into_other_files"], None),
+    ("cli: a CPU switch other than 0 or 1 accepted", "bnjax/cli.py",
+     '    if bad:\n        raise ValueError("; ".join(bad))', '    if False:\n        raise ValueError("; ".join(bad))',
+     ["tests/test_rundir.py::test_bad_environment_and_plans_that_cannot_fit"], None),
 ]
 
 
