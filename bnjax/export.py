@@ -2702,6 +2702,9 @@ def import_log(export_dir, log_path=None) -> Comparison | ArenaComparison:
                  else "give a row directory that `bnjax export` wrote, e.g. OUT/row12")
         raise ValueError(f"{d} is not a bnjax export directory (no {EXPORT_INFO}); {which}")
     if log_path is not None:
+        if Path(log_path).is_dir():  # the arena form (a directory of robots' logs) given to one robot's export
+            raise ValueError(f"--log {log_path} is a directory: an export of one robot compares one log; give its file "
+                             f"(ARGoS writes {LOG_FILE} in the export directory)")
         if not Path(log_path).is_file():
             raise ValueError(f"--log {log_path}: no such file")
         log = read_log(Path(log_path))

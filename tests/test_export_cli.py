@@ -237,6 +237,9 @@ def test_import_log_names_a_missing_export_or_log(run, tmp_path):
         export.import_log(tmp_path / "missing")
     with pytest.raises(ValueError, match=rf"^--log {tmp_path}/no.csv: no such file$"):
         export.import_log(d, tmp_path / "no.csv")
+    with pytest.raises(ValueError, match=rf"^--log {tmp_path} is a directory: an export of one robot compares one "
+                                         r"log; give its file \(ARGoS writes bn_log.csv in the export directory\)$"):
+        export.import_log(d, tmp_path)
     r = bnjax("import-log", str(d))
     assert r.returncode == 2 and "bn_log.csv does not exist: run the export in ARGoS first" in r.stderr
     # a damaged robot.npz or export.json is named (the log is read first: a one-step log)
