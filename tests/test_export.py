@@ -568,8 +568,11 @@ def test_controller_arguments_that_cannot_be_exported_are_named(kw, message):
 @pytest.mark.parametrize("kw,message", [
     ({"pose": (0.0, math.nan, 0.0)}, r"pose = \(0.0, nan, 0.0\): must be \(x, y, heading\) finite numbers"),
     ({"noise": 1.5}, r"noise = 1.5: the noise level must lie in \[0, 1\]"),
-    ({"random_seed": -1}, r"random_seed = -1: must be an integer in \[0, 2\^32\)"),
+    ({"random_seed": -1}, r"random_seed = -1: must be an integer in \[1, 2\^32\)"),
+    ({"random_seed": 0}, r"random_seed = 0: must be an integer in \[1, 2\^32\) \(ARGoS takes random_seed 0 to mean: "
+                         r"seed from the clock\)"),
     ({"random_seed": 2**32}, r"random_seed = 4294967296: must be an integer"),
+    ({"random_seed": True}, r"random_seed = True: must be an integer"),
     ({"arena_size": (3, 0, 1)}, r"arena_size = \(3.0, 0.0, 1.0\): must be three positive lengths \(m\)"),
 ])
 def test_experiment_arguments_that_cannot_be_exported_are_named(kw, message):
@@ -742,11 +745,6 @@ def test_custom_arena_experiment():
     assert root.find("framework/experiment").get("length") == "2.1"
     assert root.find("framework/experiment").get("random_seed") == "42"
     assert root.find("visualization/qt-opengl") is not None
-    # ARGoS seeds from the clock when random_seed is 0 (CSimulator::InitFramework): never written
-    for bad in (0, -1, 2**32, True):
-        with pytest.raises(ValueError, match=rf"^random_seed = {bad!r}: must be an integer in \[1, 2\^32\) "
-                                             r"\(ARGoS takes random_seed 0 to mean: seed from the clock\)$"):
-            export.argos_experiment(arena, trials=3, ticks=7, pose=pose, random_seed=bad)
 
 
 def test_an_open_arena_holds_the_robots_reach():
