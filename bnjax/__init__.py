@@ -59,10 +59,11 @@ def _bad_switches() -> list[str]:
             if _os.environ.get(k, "0") not in ("0", "1")]
 
 
-if _bad_switches():
+_bad = _bad_switches()
+if _bad:
     import warnings as _warnings
 
-    _warnings.warn("; ".join(_bad_switches()) + "; read as 0", stacklevel=2)
+    _warnings.warn("; ".join(_bad) + "; read as 0", stacklevel=2)
 
 
 __all__ = [

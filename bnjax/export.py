@@ -2246,7 +2246,7 @@ def pick_rows(hist: dict, spec: str) -> list[int]:
         if hi < lo:
             raise ValueError(f"--replica {part.strip()!r}: a range A-B needs A <= B")
         rows.extend(range(lo, hi + 1))
-    return list(dict.fromkeys(rows))  # a row given twice is exported once
+    return rows
 
 
 def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str = "fixed", noise=None,
@@ -2281,7 +2281,7 @@ def export_run(run_dir, rows: list[int], out, *, trial: str = "best", mode: str 
                                    or not 1 <= argos_seed < 2**32):
         raise ValueError(f"argos_seed = {argos_seed!r}: ARGoS's random_seed must be an integer in [1, 2^32) "
                          f"({ARGOS_SEED_ZERO})")
-    rows = rundir.check_rows(hist, rows, "row")
+    rows = rundir.check_rows(hist, rows, "row")  # in range, each once (a repeat dropped)
     cells = exp.cells()
     for row in rows:  # a config value the controller cannot drive: named by its field, before any work
         cell = cells[int(hist["cell"][row])]

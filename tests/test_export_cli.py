@@ -130,14 +130,16 @@ def test_export_run_takes_rows_of_the_run_only_and_each_once(run, tmp_path):
     (numpy would have read it from the end and written row-1 with the last row's robot),
     one past the end, a bool, a float, no row at all; a row given twice is exported once,
     in the order given."""
-    from bnjax import export, rundir
+    from bnjax import export
 
     for rows, shown in (([-1], "-1"), ([3], "3"), ([True], "True"), ([0.0], "0.0"), ([], "'(none)'")):
         with pytest.raises(ValueError, match=rf"^row {re.escape(shown)}: the run has rows 0\.\.2 \(one per replica"):
             export.export_run(run, rows, tmp_path / "x")
     assert not (tmp_path / "x").exists()
-    assert export.pick_rows(rundir.load(run)[1], "2,0-2,2") == [2, 0, 1]
     assert export.export_run(run, [2, 0, 2], tmp_path / "y") == [tmp_path / "y" / "row2", tmp_path / "y" / "row0"]
+    r = bnjax("export", str(run), "--replica", "2,0-2,2", "--out", str(tmp_path / "z"))
+    assert r.returncode == 0 and [line.split(":")[0] for line in r.stdout.splitlines()] == \
+        [f"wrote {tmp_path / 'z' / f'row{i}'}" for i in (2, 0, 1)]
 
 
 def test_export_adapt_mode_from_the_cli(run, tmp_path):
