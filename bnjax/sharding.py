@@ -44,9 +44,26 @@ def mesh() -> Mesh:
     return Mesh(np.array(jax.local_devices()), (AXIS,))
 
 
+def check_batch(tree, batch: int) -> None:
+    """Raise ValueError unless `batch` is an integer >= 1 and every leaf of `tree` has
+    `batch` rows (its leading axis), naming the first leaf that does not by its path."""
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+        raise ValueError(f"batch = {batch!r}: must be an integer >= 1 (the rows of every leaf)")
+    for path, x in jax.tree_util.tree_leaves_with_path(tree):
+        shape = np.shape(x)
+        if not shape or shape[0] != batch:
+            raise ValueError(f"leaf {jax.tree_util.keystr(path) or '(the tree)'} has shape {tuple(shape)}: "
+                             f"every leaf must have batch = {batch} rows (leading axis)")
+
+
 def shard(tree, batch: int):
     """Pad the leading (batch) axis of every leaf to a multiple of the device count, by
-    repeating row 0, and shard it over `mesh()`. One device: the tree unchanged."""
+    repeating row 0, and shard it over `mesh()`. One device: the tree unchanged.
+
+    Every leaf must have `batch` rows (leading axis), on any device count: a leaf that
+    does not is named in a ValueError (one device would otherwise take it silently and
+    several devices would fail inside `device_put` with a padded size)."""
+    check_batch(tree, batch)
     ndev = jax.local_device_count()
     if ndev == 1:
         return tree

@@ -272,3 +272,23 @@ def test_a_state_the_solver_left_in_deep_contact_goes_on_a_placed_one_is_refused
     placed = robot.init_state(jax.random.key(1), 40, (0.0, y, -math.pi / 2), physics="dynamics2d", arena=ARENA)
     with pytest.raises(ValueError, match=r"overlaps box 3 .* by more than 1 mm"):
         robot.rollout(p, placed, 5, bot=bot)
+
+
+@pytest.mark.parametrize("tree,batch,message", [
+    ({"a": jnp.arange(10)}, 12, r"^leaf \['a'\] has shape \(10,\): every leaf must have batch = 12 rows"),
+    ({"a": jnp.arange(10), "b": jnp.zeros((3, 2))}, 10, r"^leaf \['b'\] has shape \(3, 2\): every leaf must have batch = 10"),
+    ({"a": jnp.float32(1.0)}, 1, r"^leaf \['a'\] has shape \(\): every leaf must have batch = 1 rows"),
+    (jnp.zeros(3), 10, r"^leaf \(the tree\) has shape \(3,\)"),
+    ({"a": jnp.arange(10)}, 0, r"^batch = 0: must be an integer >= 1"),
+    ({"a": jnp.arange(10)}, 10.0, r"^batch = 10.0: must be an integer >= 1"),
+])
+def test_shard_names_a_leaf_that_is_not_the_batch_on_any_device_count(tree, batch, message):
+    """`shard` refuses a leaf without `batch` rows even on one device, where it used to
+    return the tree unchanged: the same call then failed on several devices only, inside
+    `device_put` and with the padded size."""
+    from bnjax.sharding import shard
+
+    assert jax.local_device_count() == 1
+    with pytest.raises(ValueError, match=message):
+        shard(tree, batch)
+    assert shard({"a": jnp.arange(4)}, 4)["a"].shape == (4,)
