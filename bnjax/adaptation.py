@@ -157,6 +157,31 @@ def _where(c, a, b):
     return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
 
 
+def _propose(mechanism, key, best, params):
+    """mechanism.propose(key, best, params), with its result's form checked as it is traced
+    (no cost at run time): (candidate, changed), the candidate a genome of the same
+    structure, shapes and dtypes as `best`, changed a scalar. A mechanism of a user's that
+    breaks this is named here, not in lax.scan's carry message or an unpacking error."""
+    out = mechanism.propose(key, best, params)
+    where = f"mechanism.propose of {mechanism!r}"
+    if not (isinstance(out, tuple) and len(out) == 2):
+        raise ValueError(f"{where} returned a {type(out).__name__}: it must return (candidate, changed), the "
+                         f"candidate genome and the number of elements changed (an integer scalar)")
+    proposed, q = out
+    if jax.tree.structure(proposed) != jax.tree.structure(best):
+        raise ValueError(f"{where} returned a candidate of structure {jax.tree.structure(proposed)}; the "
+                         f"genome's (mechanism.init) is {jax.tree.structure(best)}")
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(best), jax.tree.leaves(proposed)):
+        if jnp.shape(x) != jnp.shape(y) or jnp.result_type(x) != jnp.result_type(y):
+            raise ValueError(f"{where} returned candidate{jax.tree_util.keystr(path)} as "
+                             f"{jnp.result_type(y)}{list(jnp.shape(y))}; the genome's is "
+                             f"{jnp.result_type(x)}{list(jnp.shape(x))}")
+    if jnp.shape(q) != ():
+        raise ValueError(f"{where} returned changed of shape {jnp.shape(q)}: it must be a scalar (the number of "
+                         f"elements the proposal changed)")
+    return proposed, q
+
+
 def decide(life: Life, f: jax.Array, sim: State, params: Params, protocol: Protocol) -> tuple[Life, Trial]:
     """The accept/reject step after a trial of `life.candidate` scored fitness f.
 
@@ -172,7 +197,7 @@ def decide(life: Life, f: jax.Array, sim: State, params: Params, protocol: Proto
     accept = protocol.acceptance.accept(ka, f, life.best_fitness, life.temperature, life.epoch)
     best = _where(accept, life.candidate, life.best)
     best_f = jnp.where(accept, f, life.best_fitness)
-    proposed, q = protocol.mechanism.propose(kp, best, params)
+    proposed, q = _propose(protocol.mechanism, kp, best, params)
     # retest after an improvement (the released controller's `efv > best_efv` branch); for
     # the strict rule that is every acceptance. An accepted tie or worse candidate (>= or
     # annealing) is not retested: with retest, a robot scoring 0 against a best of 0 would

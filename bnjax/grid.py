@@ -287,6 +287,9 @@ class GridRun:
     """
 
     def __init__(self, exp: cfg.Experiment, mechanism=None):
+        if not isinstance(exp, cfg.Experiment):
+            raise TypeError(f"exp is a {type(exp).__name__}: give a validated bnjax.config.Experiment "
+                            f"(bnjax.load_config(path) or bnjax.config.from_dict(d))")
         if jax.config.jax_enable_x64:
             raise RuntimeError("jax_enable_x64 is on: JAX then draws different random networks from the same keys, "
                                "so the numbers would not be this experiment's; run bnjax with jax_enable_x64 off "

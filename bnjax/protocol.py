@@ -19,6 +19,20 @@ START_POSES = ("fixed", "random")
 INITIAL_COUPLINGS = ("random", "identity")
 
 
+def check_interface(name: str, obj, methods: tuple, what: str) -> None:
+    """Raise ValueError unless `obj` has every one of `methods` (callable) and can be
+    hashed (it is part of a static jit argument: a frozen dataclass, say)."""
+    for m in methods:
+        if not callable(getattr(obj, m, None)):
+            raise ValueError(f"{name} = {obj!r}: {what} needs the method{'s' * (len(methods) > 1)} {', '.join(methods)} "
+                             f"(README, 'Mechanisms and acceptance'); it has no {m}")
+    try:
+        hash(obj)
+    except TypeError:
+        raise ValueError(f"{name} = {obj!r}: {what} must be hashable (a frozen dataclass, say): it is part of "
+                         f"the static protocol that jit compiles for") from None
+
+
 @dataclasses.dataclass(frozen=True)
 class Protocol:
     """Static protocol settings.
@@ -57,6 +71,11 @@ class Protocol:
     starts: tuple = ()
 
     def __post_init__(self):
+        check_interface("mechanism", self.mechanism, ("init", "propose", "apply"), "a mechanism (bnjax.mechanisms)")
+        check_interface("acceptance", self.acceptance, ("accept",), "an acceptance (bnjax.acceptance.Acceptance)")
+        if not hasattr(self.acceptance, "needs_key"):
+            raise ValueError(f"acceptance = {self.acceptance!r}: an acceptance (bnjax.acceptance.Acceptance) needs "
+                             f"the attribute needs_key (whether accept draws a random number); it has none")
         for name, value, allowed in (("initial_coupling", self.initial_coupling, INITIAL_COUPLINGS),
                                      ("start_pose", self.start_pose, START_POSES),
                                      ("physics", self.physics, PHYSICS)):

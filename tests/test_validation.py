@@ -1,5 +1,6 @@
 """Library calls refuse bad arguments eagerly, naming the argument (nothing returns garbage)."""
 
+import dataclasses
 import math
 
 import jax
@@ -218,6 +219,28 @@ def test_bad_params_and_pose_values_name_the_argument():
         robot.check_pose(robot.init_state(jax.random.key(1), 40, (-1.25, 0.0, math.inf)), ARENA)
 
 
+@dataclasses.dataclass(frozen=True)
+class _NoApply:
+    def init(self, net, coupling):
+        return {"coupling": coupling}
+
+    def propose(self, key, genome, params):
+        return genome, jnp.int32(0)
+
+
+class _Unhashable(_NoApply):
+    __hash__ = None
+
+    def apply(self, genome, params):
+        return params
+
+
+@dataclasses.dataclass(frozen=True)
+class _NoNeedsKey:
+    def accept(self, key, f, best, temperature, epoch):
+        return f > best
+
+
 @pytest.mark.parametrize("kw,message", [
     ({"initial_coupling": "sorted"}, r"initial_coupling = 'sorted': allowed values are \["),
     ({"start_pose": "centre"}, r"start_pose = 'centre': allowed values are \['fixed', 'random'\]"),
@@ -227,6 +250,13 @@ def test_bad_params_and_pose_values_name_the_argument():
     ({"robots": 0}, r"robots = 0: must be an integer >= 1"),
     ({"robots": 2}, r"robots = 2 needs physics = 'dynamics2d' .*not 'rule'"),
     ({"robots": 2, "physics": "dynamics2d"}, r"robots = 2 with start_pose 'fixed' needs 2 start poses in starts, got 0"),
+    ({"mechanism": "inputs"}, r"^mechanism = 'inputs': a mechanism \(bnjax.mechanisms\) needs the methods init, propose, "
+                              r"apply \(README, 'Mechanisms and acceptance'\); it has no init$"),
+    ({"mechanism": _NoApply()}, r"^mechanism = _NoApply\(\): a mechanism .* it has no apply$"),
+    ({"mechanism": _Unhashable()}, r"^mechanism = _Unhashable\(\): a mechanism \(bnjax.mechanisms\) must be hashable"),
+    ({"acceptance": "greater"}, r"^acceptance = 'greater': an acceptance \(bnjax.acceptance.Acceptance\) needs the method "
+                                r"accept \(README, 'Mechanisms and acceptance'\); it has no accept$"),
+    ({"acceptance": _NoNeedsKey()}, r"^acceptance = _NoNeedsKey\(\): an acceptance .* needs the attribute needs_key"),
 ])
 def test_bad_protocols(kw, message):
     from bnjax.protocol import Protocol
@@ -292,3 +322,44 @@ def test_shard_names_a_leaf_that_is_not_the_batch_on_any_device_count(tree, batc
     with pytest.raises(ValueError, match=message):
         shard(tree, batch)
     assert shard({"a": jnp.arange(4)}, 4)["a"].shape == (4,)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Proposes(_NoApply):
+    """A user's mechanism whose propose returns `out(genome)`."""
+
+    out: object = None
+
+    def propose(self, key, genome, params):
+        return self.out(genome)
+
+    def apply(self, genome, params):
+        return dataclasses.replace(params, coupling=genome["coupling"])
+
+
+@pytest.mark.parametrize("out,message", [
+    (lambda g: g, r"returned a dict: it must return \(candidate, changed\)"),
+    (lambda g: ({"coupling": g["coupling"].astype(jnp.float32)}, jnp.int32(0)),
+     r"returned candidate\['coupling'\] as float32\[24\]; the genome's is int32\[24\]"),
+    (lambda g: ({"coupling": g["coupling"][:23]}, jnp.int32(0)), r"returned candidate\['coupling'\] as int32\[23\]"),
+    (lambda g: ({"coupling": g["coupling"], "x": 0}, jnp.int32(0)), r"returned a candidate of structure PyTreeDef"),
+    (lambda g: (g, jnp.zeros(2, jnp.int32)), r"returned changed of shape \(2,\): it must be a scalar"),
+])
+def test_a_user_mechanism_whose_proposal_has_another_form_is_named_as_it_is_traced(out, message):
+    """Through `run_grid`, as README's custom-mechanism example runs: refused while the
+    first epoch is traced, naming `mechanism.propose` and what is wrong."""
+    import bnjax
+    from bnjax import config
+
+    exp = config.from_dict({"experiment": {"preset": "paper", "replicas": 1}, "network": {"n": 30},
+                            "protocol": {"trials": 2, "ticks": 5}})
+    with pytest.raises(ValueError, match=r"^mechanism.propose of _Proposes\(out=.*\) " + message):
+        bnjax.run_grid(exp, mechanism=_Proposes(out))
+
+
+def test_run_grid_takes_an_experiment_only():
+    import bnjax
+
+    with pytest.raises(TypeError, match=r"^exp is a dict: give a validated bnjax.config.Experiment "
+                                        r"\(bnjax.load_config\(path\) or bnjax.config.from_dict\(d\)\)$"):
+        bnjax.run_grid({"experiment": {"preset": "paper"}})
