@@ -350,6 +350,8 @@ def _attractors_jit(net, x0, max_steps):
 
 def attractors(net: bn.BooleanNetwork, key: jax.Array, starts: int = 100, max_steps=10_000) -> Attractors:
     """`attractors_from` uniformly random initial states (`starts` of them, static)."""
+    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
+        raise ValueError(f"starts = {starts!r}: must be an integer >= 1 (random initial states)")
     x0 = jax.random.bernoulli(key, 0.5, (starts, net.n)).astype(jnp.uint8)
     return attractors_from(net, x0, max_steps)
 
@@ -408,7 +410,12 @@ def _replay_jit(params, state, bits):
 
 
 def clamped_nodes(coupling: jax.Array, n: int) -> jax.Array:
-    """bool[n]: the nodes some sensor overwrites every tick (coupling int32[S])."""
+    """bool[n]: the nodes some sensor overwrites every tick (coupling int32[S], each in
+    [0, n): checked where coupling is concrete)."""
+    coupling = jnp.asarray(coupling)
+    if coupling.size and _is_concrete(coupling) and not 0 <= int(jnp.min(coupling)) <= int(jnp.max(coupling)) < n:
+        raise ValueError(f"coupling maps a sensor to node {int(jnp.max(coupling)) if int(jnp.min(coupling)) >= 0 else int(jnp.min(coupling))}; "
+                         f"nodes are 0..{n - 1}")
     return jnp.zeros((n,), bool).at[coupling].set(True)
 
 
@@ -589,6 +596,8 @@ def random_bipartitions(key: jax.Array, m: int, count: int) -> jax.Array:
     uniform subset of that size (possibly repeated across rows)."""
     if m < 2:
         raise ValueError(f"m = {m}: a bipartition needs at least 2 nodes")
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+        raise ValueError(f"count = {count!r}: must be an integer >= 1 (bipartitions to draw)")
 
     def one(k):
         k_s, k_p = jax.random.split(k)
@@ -725,12 +734,30 @@ def _check_samples(measure, n_samples, bins, what, min_per_bin, hint=None):
                          f"estimate needs at least {min_per_bin:g} per joint state ({need:g} samples); {hint}")
 
 
-def _stream(x, measure, name="x"):
+def _stream(x, measure, name="x", alphabet=None, alphabet_name="alphabet"):
+    """x as int32[T], refused unless it is a 1-D stream of integer (or bool) symbols and,
+    where x is concrete (not traced), it holds at most `alphabet` distinct symbols: more
+    means the refusal check counted too few joint states. The symbols are labels (hashed
+    ones too: `symbols`), so their values are not checked, only their number. Under jit
+    or vmap it cannot be checked; the estimate itself never depends on the alphabet."""
     x = jnp.asarray(x)
     if x.ndim != 1:
         raise ValueError(f"{measure}: {name} has shape {x.shape}; must be a 1-D symbol stream int[T] "
                          f"(combine bits with pack_bits or symbols first)")
+    _check_symbols(measure, name, x, alphabet, alphabet_name)
     return x.astype(jnp.int32)
+
+
+def _check_symbols(measure, name, x, alphabet, alphabet_name):
+    if not (jnp.issubdtype(x.dtype, jnp.integer) or x.dtype == jnp.bool_):
+        raise ValueError(f"{measure}: {name} has dtype {x.dtype}; symbols must be integers (or bool): casting "
+                         f"would merge distinct values")
+    if alphabet is not None and x.size > alphabet and _is_concrete(x):
+        seen = observed_alphabet(x)
+        if seen > alphabet:
+            raise ValueError(f"{measure}: {name} holds {seen} distinct symbols, more than {alphabet_name} = "
+                             f"{alphabet}; give the number of symbols it can take (the refusal check counts joint "
+                             f"states with it; observed_alphabet({name}) is the optimistic bound)")
 
 
 def _cols(x, lags, t0, n_samples):
@@ -745,8 +772,10 @@ def entropy_rate(x: jax.Array, alphabet: int, k: int = 1, *, estimator: str = "p
     """Finite-history entropy rate h_k = H(X_t | X_{t-1}, ..., X_{t-k}) of a stream (bits).
 
     Args:
-      x: int[T] symbols in [0, alphabet) (e.g. the wheel pair `pack_bits(wheels)`, 0..3).
-      alphabet: the number of possible symbols (static; refusal check).
+      x: int[T] (or bool[T]) symbols, labels of at most `alphabet` values (e.g. the wheel
+        pair `pack_bits(wheels)`, 0..3; hashed `symbols` too). Float streams are refused.
+      alphabet: the number of possible symbols (static; refusal check). Where x is
+        concrete, more distinct symbols than this are refused (not checkable under jit).
       k: history length >= 0 (static; k = 0 gives the entropy H(X_t)).
       estimator, surrogates, key, min_per_bin: see `transfer_entropy`. The surrogates
         shuffle X_t against its histories (their mean approximates H(X_t)).
@@ -758,7 +787,7 @@ def entropy_rate(x: jax.Array, alphabet: int, k: int = 1, *, estimator: str = "p
     _check_info_args(m, estimator, surrogates, key, min_per_bin)
     _check_int(m, "k", k, 0)
     _check_int(m, "alphabet", alphabet, 1)
-    x = _stream(x, m)
+    x = _stream(x, m, alphabet=alphabet)
     n_samples = x.shape[0] - k
     _check_samples(m, n_samples, alphabet ** (k + 1), f"alphabet**(k+1) = {alphabet}**{k + 1}", min_per_bin)
     return _entropy_rate_jit(x, key, int(k), estimator, int(surrogates))
@@ -786,7 +815,7 @@ def active_information(x: jax.Array, alphabet: int, k: int = 1, *, estimator: st
     _check_info_args(m, estimator, surrogates, key, min_per_bin)
     _check_int(m, "k", k, 1)
     _check_int(m, "alphabet", alphabet, 1)
-    x = _stream(x, m)
+    x = _stream(x, m, alphabet=alphabet)
     n_samples = x.shape[0] - k
     _check_samples(m, n_samples, alphabet ** (k + 1), f"alphabet**(k+1) = {alphabet}**{k + 1}", min_per_bin)
     return _ais_jit(x, key, int(k), estimator, int(surrogates))
@@ -815,7 +844,7 @@ def predictive_information(x: jax.Array, alphabet: int, k: int = 1, *, estimator
     _check_info_args(m, estimator, surrogates, key, min_per_bin)
     _check_int(m, "k", k, 1)
     _check_int(m, "alphabet", alphabet, 1)
-    x = _stream(x, m)
+    x = _stream(x, m, alphabet=alphabet)
     n_samples = x.shape[0] - 2 * k + 1
     _check_samples(m, n_samples, alphabet ** (2 * k), f"alphabet**(2k) = {alphabet}**{2 * k}", min_per_bin)
     return _pi_jit(x, key, int(k), estimator, int(surrogates))
@@ -861,7 +890,8 @@ def transfer_entropy(source: jax.Array, target: jax.Array, source_alphabet: int,
     _check_int(m, "delay", delay, 1)
     _check_int(m, "source_alphabet", source_alphabet, 1)
     _check_int(m, "target_alphabet", target_alphabet, 1)
-    source, target = _stream(source, m, "source"), _stream(target, m, "target")
+    source = _stream(source, m, "source", source_alphabet, "source_alphabet")
+    target = _stream(target, m, "target", target_alphabet, "target_alphabet")
     if source.shape != target.shape:
         raise ValueError(f"{m}: source has shape {source.shape} and target {target.shape}; they must be equal")
     n_samples = target.shape[0] - max(k, delay + l - 1)
@@ -959,6 +989,12 @@ def integrated_information(nodes: jax.Array, partitions, lag: int = 1, *, alphab
         bad = np.flatnonzero(p.all(1) | ~p.any(1))
         if bad.size:
             raise ValueError(f"{meas}: partition {int(bad[0])} puts every node in one part; each needs both parts")
+    if partitions.shape[0] < 1:
+        raise ValueError(f"{meas}: partitions has shape {partitions.shape}; at least one bipartition is needed")
+    _check_symbols(meas, "nodes", nodes, None, "")
+    if nodes.size and _is_concrete(nodes) and not 0 <= int(jnp.min(nodes)) <= int(jnp.max(nodes)) <= 1:
+        raise ValueError(f"{meas}: nodes holds values other than 0 and 1 (min {int(jnp.min(nodes))}, max "
+                         f"{int(jnp.max(nodes))}); node trajectories are bits")
     if alphabet is None:
         alphabet = 2**m
     _check_int(meas, "alphabet", alphabet, 1)

@@ -826,6 +826,9 @@ def test_random_bipartitions_are_uniform_in_size_and_nodes():
             assert stats.binomtest(int(rows[:, node].sum()), len(rows), s / m).pvalue > ALPHA, (s, node)
 
 
+RAMP = jnp.arange(100, dtype=jnp.int32)  # 100 distinct symbols
+
+
 @pytest.mark.parametrize("call,message", [
     (lambda net, k, x: an.derrida(net, k, ds=(2, 1)), r"ds = \(2, 1\): distances must be a non-empty, strictly incr"),
     (lambda net, k, x: an.derrida(net, k, ds=()), r"ds = \(\): distances must be a non-empty"),
@@ -849,8 +852,45 @@ def test_random_bipartitions_are_uniform_in_size_and_nodes():
      r"integrated_information: nodes has shape \(100, 1\); must be \[T, m\] with m >= 2 nodes"),
     (lambda net, k, x: an.integrated_information(jnp.zeros((100, 3), jnp.uint8), an.all_bipartitions(2)),
      r"integrated_information: partitions has shape \(1, 2\); must be \[P, m = 3\]"),
+    (lambda net, k, x: an.attractors(net, k, starts=0), r"^starts = 0: must be an integer >= 1"),
+    (lambda net, k, x: an.random_bipartitions(k, 4, 0), r"^count = 0: must be an integer >= 1"),
+    (lambda net, k, x: an.clamped_nodes(jnp.array([3, 20]), 20), r"^coupling maps a sensor to node 20; nodes are 0..19$"),
+    (lambda net, k, x: an.clamped_nodes(jnp.array([-1, 3]), 20), r"^coupling maps a sensor to node -1; nodes are 0..19$"),
+    (lambda net, k, x: an.entropy_rate(RAMP.astype(jnp.float32), 4),
+     r"^entropy_rate: x has dtype float32; symbols must be integers \(or bool\): casting would merge"),
+    (lambda net, k, x: an.predictive_information(RAMP % 3, 2),
+     r"^predictive_information: x holds 3 distinct symbols, more than alphabet = 2; give the number"),
+    (lambda net, k, x: an.active_information(RAMP % 2, 1), r"^active_information: x holds 2 distinct symbols, more than "
+                                                        r"alphabet = 1"),
+    (lambda net, k, x: an.transfer_entropy(RAMP % 5, RAMP % 2, 4, 2),
+     r"^transfer_entropy: source holds 5 distinct symbols, more than source_alphabet = 4"),
+    (lambda net, k, x: an.transfer_entropy(RAMP % 2, RAMP % 3, 2, 2),
+     r"^transfer_entropy: target holds 3 distinct symbols, more than target_alphabet = 2"),
+    (lambda net, k, x: an.integrated_information(jnp.full((100, 3), 2, jnp.uint8), an.all_bipartitions(3)),
+     r"^integrated_information: nodes holds values other than 0 and 1 \(min 2, max 2\); node trajectories are bits"),
+    (lambda net, k, x: an.integrated_information(jnp.zeros((100, 3), jnp.float32), an.all_bipartitions(3)),
+     r"^integrated_information: nodes has dtype float32; symbols must be integers"),
+    (lambda net, k, x: an.integrated_information(jnp.zeros((100, 3), jnp.uint8), np.zeros((0, 3), bool)),
+     r"^integrated_information: partitions has shape \(0, 3\); at least one bipartition is needed"),
 ])
 def test_bad_measure_arguments_are_named(call, message):
     net = bn.random_network(jax.random.key(1), 20, 0.5)
     with pytest.raises(ValueError, match=message):
         call(net, jax.random.key(0), jnp.zeros(100, jnp.int32))
+
+
+def test_symbols_are_labels_counted_against_the_alphabet_never_ranged():
+    """A stream's symbols are labels: hashed state symbols (huge, negative) with the
+    observed alphabet, as `bnjax analyse` passes them, are taken, and their estimate is the
+    one of the same stream relabelled 0..K-1. Under jit the count cannot be checked, and
+    the traced call gives the same value."""
+    rng = np.random.default_rng(3)
+    labels = rng.integers(0, 3, 400)
+    hashed = jnp.asarray(np.array([-7, 123456789, 2**31 - 1])[labels], jnp.int32)
+    plain = an.entropy_rate(jnp.asarray(labels, jnp.int32), 3, 1).value
+    assert an.observed_alphabet(hashed) == 3
+    assert float(an.entropy_rate(hashed, 3, 1).value) == float(plain)
+    traced = jax.jit(lambda x: an.entropy_rate(x, 2, 1, min_per_bin=1).value)(hashed)  # 3 symbols, alphabet 2
+    assert float(traced) == float(plain)
+    with pytest.raises(ValueError, match=r"x holds 3 distinct symbols, more than alphabet = 2"):
+        an.entropy_rate(hashed, 2, 1, min_per_bin=1)
