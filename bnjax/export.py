@@ -266,8 +266,8 @@ def _check_start_pose(pose, boxes, cylinders, radius):
 def _arena_box(boxes, cylinders, poses, radius, size, center, height):
     if size is not None:
         size = tuple(float(v) for v in size)
-        if len(size) != 3 or not all(v > 0 for v in size):
-            raise ValueError(f"arena_size = {size}: must be three positive lengths (m)")
+        if len(size) != 3 or not all(math.isfinite(v) and v > 0 for v in size):
+            raise ValueError(f"arena_size = {size}: must be three finite positive lengths (m)")
         if center is None:
             center = (0.0, 0.0, size[2] / 2)
         return size, tuple(float(v) for v in center)
@@ -328,6 +328,11 @@ def argos_experiment(arena, *, trials: int, ticks: int, pose=_START_POSE, noise:
       overlaps an obstacle by more than CONTACT_SLACK (1 mm; a robot in contact overlaps
       by a fraction of that), or two robots' bodies that overlap by more than that.
     """
+    for name, v in (("arena_height", arena_height), ("obstacle_height", obstacle_height),
+                    ("robot_radius", robot_radius)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                or not (math.isfinite(float(v)) and float(v) > 0):
+            raise ValueError(f"{name} = {v!r}: must be a finite length > 0 (m)")
     boxes, cylinders = arena_elements(arena)
     several = poses is not None
     if several:
@@ -2500,6 +2505,9 @@ def load_robot(path):
     from bnjax.rundir import NPZ_DAMAGE
 
     path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path} does not exist or is not a file (a robot that save_robot wrote, e.g. an "
+                         f"export's robot.npz)")
     try:
         if not zipfile.is_zipfile(path):
             raise ValueError("not an .npz archive")

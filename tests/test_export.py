@@ -573,7 +573,13 @@ def test_controller_arguments_that_cannot_be_exported_are_named(kw, message):
                          r"seed from the clock\)"),
     ({"random_seed": 2**32}, r"random_seed = 4294967296: must be an integer"),
     ({"random_seed": True}, r"random_seed = True: must be an integer"),
-    ({"arena_size": (3, 0, 1)}, r"arena_size = \(3.0, 0.0, 1.0\): must be three positive lengths \(m\)"),
+    ({"arena_size": (3, 0, 1)}, r"arena_size = \(3.0, 0.0, 1.0\): must be three finite positive lengths \(m\)"),
+    ({"arena_size": (math.inf, 3, 1)}, r"arena_size = \(inf, 3.0, 1.0\): must be three finite positive lengths"),
+    ({"arena_height": 0}, r"^arena_height = 0: must be a finite length > 0 \(m\)$"),
+    ({"arena_height": math.nan}, r"^arena_height = nan: must be a finite length > 0 \(m\)$"),
+    ({"obstacle_height": -0.1}, r"^obstacle_height = -0.1: must be a finite length > 0 \(m\)$"),
+    ({"robot_radius": 0.0}, r"^robot_radius = 0.0: must be a finite length > 0 \(m\)$"),
+    ({"robot_radius": True}, r"^robot_radius = True: must be a finite length > 0 \(m\)$"),
 ])
 def test_experiment_arguments_that_cannot_be_exported_are_named(kw, message):
     with pytest.raises(ValueError, match=message):
@@ -914,6 +920,16 @@ def test_stored_controllers_are_what_the_code_writes_from_their_own_settings(nam
                                   ticks=st["trial_ticks"], best_coupling=st["best_coupling"],
                                   wheel_speed=st["speed"] / 100, **{k: st[k] for k in keys})
     assert again == src
+
+
+def test_load_robot_names_a_missing_file_as_missing_not_damaged(tmp_path):
+    with pytest.raises(ValueError, match=r"none.npz does not exist or is not a file \(a robot that save_robot wrote"):
+        export.load_robot(tmp_path / "none.npz")
+    with pytest.raises(ValueError, match=r"does not exist or is not a file"):
+        export.load_robot(tmp_path)
+    (tmp_path / "x.npz").write_text("no")
+    with pytest.raises(ValueError, match=r"x.npz is damaged \(not an .npz archive\); export the row again"):
+        export.load_robot(tmp_path / "x.npz")
 
 
 def test_controller_settings_reads_every_kind_of_value():
