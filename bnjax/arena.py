@@ -8,6 +8,7 @@ circles. Other robots can be appended as circles of the robot's radius.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -164,6 +165,19 @@ def box_depth(lo: np.ndarray, hi: np.ndarray, reach: float) -> int:
     return int(inside.sum(axis=1).max())
 
 
+def _rows(name: str, rows, width: int, form: str) -> np.ndarray:
+    """float64[m, width] from a sequence of rows (one row alone too), or a ValueError
+    naming `name` and the row form."""
+    a = np.asarray(rows, np.float64)
+    if a.size == 0:
+        return a.reshape(0, width)
+    if a.ndim == 1:
+        a = a[None]
+    if a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(f"{name} has shape {np.shape(rows)}: give rows of {width} numbers {form}")
+    return a
+
+
 def make_arena(boxes=(), circles=(), cull_reach: float = DEFAULT_CULL_REACH) -> Arena:
     """Build an arena from Python data, validating it.
 
@@ -175,14 +189,20 @@ def make_arena(boxes=(), circles=(), cull_reach: float = DEFAULT_CULL_REACH) -> 
     Raises:
       ValueError if a size or radius is not positive, naming the obstacle.
     """
-    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-    circles = np.asarray(circles, np.float64).reshape(-1, 3)
+    boxes = _rows("boxes", boxes, 4, "(cx, cy, size_x, size_y)")
+    circles = _rows("circles", circles, 3, "(cx, cy, radius)")
+    for kind, rows in (("box", boxes), ("circle", circles)):
+        for i, row in enumerate(rows):
+            if not np.isfinite(row).all():
+                raise ValueError(f"{kind} {i}: {tuple(row.tolist())} must be finite numbers (metres)")
     for i, (cx, cy, sx, sy) in enumerate(boxes):
         if not (sx > 0 and sy > 0):
             raise ValueError(f"box {i}: size ({sx}, {sy}) must be positive in both axes (metres)")
     for i, (cx, cy, r) in enumerate(circles):
         if not r > 0:
             raise ValueError(f"circle {i}: radius {r} must be positive (metres)")
+    if not (math.isfinite(float(cull_reach)) and float(cull_reach) >= 0):
+        raise ValueError(f"cull_reach = {cull_reach!r}: must be a finite distance >= 0 (m; 0: no culling)")
     half = boxes[:, 2:] / 2
     lo = (boxes[:, :2] - half).astype(np.float32)
     hi = (boxes[:, :2] + half).astype(np.float32)
@@ -204,8 +224,12 @@ def paper_arena(size: float = 3.0, wall: float = 0.1, central_box: float = 1.0,
 
     Walls in order: x = +size/2, x = -size/2, y = +size/2, y = -size/2; then the box.
     """
-    if not size > 0 or not wall > 0 or central_box < 0:
+    if not (size > 0 and wall > 0 and central_box >= 0 and math.isfinite(size + wall + central_box)):
         raise ValueError(f"arena sizes must be positive: size={size}, wall={wall}, central_box={central_box}")
+    if not (wall < size and central_box < size - wall):
+        raise ValueError(f"size={size}, wall={wall}, central_box={central_box}: the walls (free space "
+                         f"{size - wall:g} m across) and the central box leave no room; need wall < size and "
+                         f"central_box < size - wall")
     h = size / 2
     boxes = [(h, 0, wall, size), (-h, 0, wall, size), (0, h, size, wall), (0, -h, size, wall)]
     if central_box > 0:
@@ -235,8 +259,15 @@ def bounding_box(arena: Arena) -> tuple[jax.Array, jax.Array]:
 
 def with_circles(arena: Arena, centres: jax.Array, radius) -> Arena:
     """Append circles (e.g. other robots) after the arena's own circles."""
-    centres = jnp.asarray(centres, jnp.float32).reshape(-1, 2)
+    centres = jnp.asarray(centres, jnp.float32)
+    if centres.shape[-1:] != (2,) or centres.ndim > 2:
+        raise ValueError(f"centres has shape {centres.shape}: give [m, 2] circle centres (m)")
+    centres = centres.reshape(-1, 2)
+    if jnp.ndim(radius) > 1 or jnp.size(radius) not in (1, centres.shape[0]):
+        raise ValueError(f"radius has shape {jnp.shape(radius)}: give one radius or {centres.shape[0]}")
     radius = jnp.broadcast_to(jnp.asarray(radius, jnp.float32), centres.shape[:1])
+    if not isinstance(radius, jax.core.Tracer) and radius.size and not bool(jnp.all(radius > 0) & jnp.all(jnp.isfinite(radius))):
+        raise ValueError(f"radius = {np.asarray(radius).tolist()}: every radius must be finite and > 0 (m)")
     return dataclasses.replace(
         arena,
         circle_centre=jnp.concatenate([arena.circle_centre, centres]),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import zipfile
 import zlib
 from pathlib import Path
@@ -66,6 +67,9 @@ class BooleanNetwork:
         if inputs.ndim != 2:
             raise ValueError(f"inputs must be a 2-D array [n, k], got shape {inputs.shape}")
         n, k = inputs.shape
+        if n < 2:
+            raise ValueError(f"inputs has n = {n} rows (nodes): a robot's network needs at least 2 nodes, one per "
+                             f"wheel")
         if k > MAX_K or k < 1:
             raise ValueError(f"inputs has k = {k} columns; allowed: 1 <= k <= {MAX_K} (tables pack into one integer)")
         if not np.issubdtype(inputs.dtype, np.integer):
@@ -79,6 +83,9 @@ class BooleanNetwork:
         if outputs is None:
             outputs = (n - 1, n - 2)
         outputs = np.asarray(outputs)
+        if outputs.shape == (2,) and not np.issubdtype(outputs.dtype, np.integer):
+            raise ValueError(f"outputs must be two integer node indices, got dtype {outputs.dtype} "
+                             f"({outputs.tolist()})")
         if outputs.shape != (2,) or outputs.min() < 0 or outputs.max() >= n:
             raise ValueError(f"outputs must be two node indices in [0, {n - 1}], got {outputs.tolist()}")
         if k < 3:  # pad to k = 3 with repeated inputs whose bits the table ignores
@@ -269,6 +276,9 @@ def update(net: BooleanNetwork, x: jax.Array, inputs_t: jax.Array | None = None)
     Same result as `update_plain`; under `jax.vmap` it batches into one flat gather.
     inputs_t: `planar_inputs(net)` when already computed (saves a transpose per call).
     """
+    n = net.inputs.shape[-2]
+    if jnp.shape(x)[-1:] != (n,):
+        raise ValueError(f"x has shape {jnp.shape(x)}: the network has n = {n} nodes (x: uint8[n])")
     return _update(planar_inputs(net) if inputs_t is None else inputs_t, net.tables, x)
 
 
@@ -281,6 +291,9 @@ def save_network(net: BooleanNetwork, path: str | Path) -> None:
     if not isinstance(net, BooleanNetwork):
         raise TypeError(f"save_network(net, path): net must be a BooleanNetwork, got {type(net).__name__} "
                         "(the network comes first, then the path)")
+    if np.ndim(net.inputs) != 2:
+        raise ValueError(f"save_network: net holds a batch of networks (inputs {np.shape(net.inputs)}); save one "
+                         f"at a time, e.g. jax.tree.map(lambda a: a[i], net) for network i")
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"save_network: {path} is a directory; give a file name ending in .npz or .json")
@@ -325,6 +338,10 @@ def load_network(path: str | Path) -> BooleanNetwork:
     return BooleanNetwork.from_arrays(np.asarray(data["inputs"]), np.asarray(data["tables"]), np.asarray(data["outputs"]))
 
 
+#: A node name BoolNet, pyboolnet and CANA read in a .bnet file.
+BNET_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
 def to_bnet(net: BooleanNetwork, names: list[str] | None = None) -> str:
     """The network in BoolNet's `.bnet` text format (also read by pyboolnet and CANA).
 
@@ -334,7 +351,15 @@ def to_bnet(net: BooleanNetwork, names: list[str] | None = None) -> str:
     inputs = np.asarray(net.inputs)
     tables = net.truth_tables()
     n, k = inputs.shape
-    names = names or [f"x{i}" for i in range(n)]
+    names = [f"x{i}" for i in range(n)] if names is None else list(names)
+    if len(names) != n:
+        raise ValueError(f"names: {len(names)} names for n = {n} nodes")
+    bad = [nm for nm in names if not isinstance(nm, str) or not BNET_NAME.fullmatch(nm)]
+    if bad:
+        raise ValueError(f"names: {bad[0]!r} is not a BoolNet name (a letter or _, then letters, digits or _)")
+    if len(set(names)) != n:
+        dup = next(nm for nm in names if names.count(nm) > 1)
+        raise ValueError(f"names: {dup!r} names two nodes; each node needs its own")
     lines = ["targets, factors"]
     for i in range(n):
         ones = np.flatnonzero(tables[i])

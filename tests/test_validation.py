@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+import bnjax
 from bnjax import network as bn
 from bnjax import robot
 from bnjax.arena import paper_arena
@@ -363,3 +364,51 @@ def test_run_grid_takes_an_experiment_only():
     with pytest.raises(TypeError, match=r"^exp is a dict: give a validated bnjax.config.Experiment "
                                         r"\(bnjax.load_config\(path\) or bnjax.config.from_dict\(d\)\)$"):
         bnjax.run_grid({"experiment": {"preset": "paper"}})
+
+
+@pytest.mark.parametrize("call,message", [
+    (lambda: bnjax.make_arena(boxes=[(math.nan, 0, 1, 1)]),
+     r"^box 0: \(nan, 0.0, 1.0, 1.0\) must be finite numbers \(metres\)$"),
+    (lambda: bnjax.make_arena(boxes=[(0, 0, math.inf, 1)]), r"^box 0: \(0.0, 0.0, inf, 1.0\) must be finite"),
+    (lambda: bnjax.make_arena(circles=[(0, math.inf, 0.1)]), r"^circle 0: \(0.0, inf, 0.1\) must be finite"),
+    (lambda: bnjax.make_arena(boxes=[(0, 0, 1)]),
+     r"^boxes has shape \(1, 3\): give rows of 4 numbers \(cx, cy, size_x, size_y\)$"),
+    (lambda: bnjax.make_arena(circles=[(0, 0)]), r"^circles has shape \(1, 2\): give rows of 3 numbers"),
+    (lambda: bnjax.make_arena(boxes=[(0, 0, 1, 1)], cull_reach=-1),
+     r"^cull_reach = -1: must be a finite distance >= 0 \(m; 0: no culling\)$"),
+    (lambda: bnjax.make_arena(cull_reach=math.nan), r"^cull_reach = nan: must be a finite distance"),
+    (lambda: paper_arena(size=1.0, central_box=2.0), r"^size=1.0, wall=0.1, central_box=2.0: the walls \(free space 0.9 m "
+                                                     r"across\) and the central box leave no room"),
+    (lambda: paper_arena(size=1.0, wall=2.0, central_box=0.0), r"need wall < size and central_box < size - wall$"),
+    (lambda: paper_arena(size=math.inf), r"^arena sizes must be positive: size=inf"),
+    (lambda: bnjax.with_circles(ARENA, jnp.zeros(3), 0.1), r"^centres has shape \(3,\): give \[m, 2\]"),
+    (lambda: bnjax.with_circles(ARENA, jnp.zeros((2, 2)), jnp.ones(3)),
+     r"^radius has shape \(3,\): give one radius or 2$"),
+    (lambda: bnjax.with_circles(ARENA, jnp.zeros((2, 2)), -0.1),
+     r"^radius = \[-0.1.*\]: every radius must be finite and > 0 \(m\)$"),
+    (lambda: bn.BooleanNetwork.from_arrays(np.zeros((0, 2), int), np.zeros((0, 4))),
+     r"^inputs has n = 0 rows \(nodes\): a robot's network needs at least 2 nodes, one per wheel$"),
+    (lambda: bn.BooleanNetwork.from_arrays(np.zeros((3, 2), int), np.zeros((3, 4)), outputs=[1.5, 2]),
+     r"^outputs must be two integer node indices, got dtype float64 \(\[1.5, 2.0\]\)$"),
+    (lambda: bn.update(NET, jnp.zeros(20, jnp.uint8)), r"^x has shape \(20,\): the network has n = 40 nodes"),
+    (lambda: bn.to_bnet(NET, names=["a"]), r"^names: 1 names for n = 40 nodes$"),
+    (lambda: bn.to_bnet(NET, names=["a"] * 40), r"^names: 'a' names two nodes; each node needs its own$"),
+    (lambda: bn.to_bnet(NET, names=[f"x {i}" for i in range(40)]), r"^names: 'x 0' is not a BoolNet name"),
+    (lambda: bn.save_network(jax.vmap(lambda k: bn.random_network(k, 20, 0.5))(jax.random.split(jax.random.key(0), 3)),
+                             "/nonexistent/b.npz"),
+     r"^save_network: net holds a batch of networks \(inputs \(3, 20, 3\)\); save one at a time"),
+])
+def test_arena_and_network_entry_points_name_what_is_wrong(call, message):
+    """Each used to be taken (NaN or infinite obstacles, a negative cull reach, a paper
+    arena with no free space, a negative circle, float outputs truncated, a node vector of
+    another length gathered out of range, duplicate or unreadable .bnet names, a batch
+    saved that load_network refuses) or to fail with a reshape or index message."""
+    with pytest.raises(ValueError, match=message):
+        call()
+
+
+def test_update_keeps_its_vmapped_and_named_names():
+    """The shape check is static: a vmapped update and to_bnet with valid names still run."""
+    x = jnp.zeros((5, 40), jnp.uint8)
+    assert jax.vmap(lambda v: bn.update(NET, v))(x).shape == (5, 40)
+    assert bn.to_bnet(NET, names=[f"node_{i}" for i in range(40)]).splitlines()[1].startswith("node_0, ")
