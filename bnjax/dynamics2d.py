@@ -167,7 +167,11 @@ def init(poses, arena: Arena | int, solver: Dynamics2D = DYNAMICS2D) -> World:
       arena: the arena, or K, its boxes plus cylinders (`arena.num_boxes +
         arena.num_circles`): one contact slot per robot and obstacle.
     """
-    num_obstacles = arena.num_boxes + arena.num_circles if isinstance(arena, Arena) else int(arena)
+    num_obstacles = arena.num_boxes + arena.num_circles if isinstance(arena, Arena) else arena
+    if isinstance(num_obstacles, bool) or not isinstance(num_obstacles, (int, np.integer)) or num_obstacles < 0:
+        raise ValueError(f"arena = {arena!r}: give the Arena or its number of boxes plus cylinders (an integer >= 0)")
+    if np.shape(poses)[-1:] != (3,) or np.ndim(poses) > 2:
+        raise ValueError(f"poses has shape {np.shape(poses)}: give [M, 3] poses (x, y, heading) (m, rad)")
     if isinstance(poses, jax.Array):
         hi = jnp.asarray(poses, jnp.float32).reshape(-1, 3)
         lo = jnp.zeros_like(hi)

@@ -11,12 +11,22 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import numpy as np
+
 from bnjax.acceptance import Acceptance
 from bnjax.mechanisms import Inputs
 from bnjax.robot import PHYSICS, START_POSE
 
 START_POSES = ("fixed", "random")
 INITIAL_COUPLINGS = ("random", "identity")
+
+
+def _finite_pose(q) -> bool:
+    try:
+        a = np.asarray(q, np.float64)
+    except (TypeError, ValueError):
+        return False
+    return a.shape == (3,) and bool(np.isfinite(a).all())
 
 
 def check_interface(name: str, obj, methods: tuple, what: str) -> None:
@@ -90,6 +100,11 @@ class Protocol:
         if self.robots > 1 and self.physics != "dynamics2d":
             raise ValueError(f"robots = {self.robots} needs physics = 'dynamics2d' (the velocity rule does not "
                              f"model robots pushing robots; docs/model.md, 'Several robots in one arena'), not {self.physics!r}")
+        for name, poses in (("start", (self.start,)), ("starts", self.starts)):
+            for i, q in enumerate(poses):
+                label = name if name == "start" else f"starts[{i}]"
+                if not _finite_pose(q):
+                    raise ValueError(f"{label} = {q!r}: must be (x, y, heading), three finite numbers (m, m, rad)")
         if self.robots > 1 and self.start_pose == "fixed" and len(self.starts) != self.robots:
             raise ValueError(f"robots = {self.robots} with start_pose 'fixed' needs {self.robots} start poses "
                              f"in starts, got {len(self.starts)}")

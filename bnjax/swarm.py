@@ -59,7 +59,7 @@ from bnjax import adaptation, dynamics2d, robot, sensing
 from bnjax import network as bn
 from bnjax.adaptation import Life
 from bnjax.arena import Arena
-from bnjax.constants import FOOTBOT, FootBot
+from bnjax.constants import CONTACT_SLACK, FOOTBOT, FootBot
 from bnjax.protocol import Protocol
 from bnjax.robot import Params, State
 
@@ -94,16 +94,57 @@ def arena_of(params: Params) -> Arena:
     return jax.tree.map(lambda x: x[0], params.arena)
 
 
+def _pose_rows(poses) -> np.ndarray:
+    """float64[M, 3] of Python or NumPy poses, refused unless M >= 1 and all finite."""
+    p = np.asarray(poses, np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 1:
+        raise ValueError(f"poses has shape {np.shape(poses)}: give [M, 3] start poses (x, y, heading), M >= 1")
+    bad = np.flatnonzero(~np.isfinite(p).all(1))
+    if bad.size:
+        raise ValueError(f"poses[{int(bad[0])}] = {p[bad[0]].tolist()}: x, y and heading must be finite")
+    return p
+
+
+def check_poses(poses, arena: Arena, bot: FootBot = FOOTBOT) -> None:
+    """Raise ValueError for placed start poses float[M, 3] (Python or NumPy numbers, a
+    life's start) that are not finite, lie outside the obstacles' bounding box or overlap
+    an obstacle by more than 1 mm (each as `robot.check_pose` refuses a placed robot's), or
+    whose bodies overlap one another's by more than 1 mm (`CONTACT_SLACK`). A config's
+    poses pass: `bnjax.config` asks more of them (clear of every obstacle, centres more
+    than 2R apart). `init_life` checks its fixed poses so; `init_state` only that they are
+    finite, since it also places robots where a run left them (an export's last trial)."""
+    from types import SimpleNamespace
+
+    p = _pose_rows(poses)
+    for i, (x, y, h) in enumerate(p):
+        placed = SimpleNamespace(pos=np.array([x, y]), pos_lo=np.zeros(2), heading=h, primed=False)
+        try:
+            robot.check_pose(placed, arena, bot)
+        except ValueError as e:
+            raise ValueError(f"poses[{i}]: {e}") from None
+    for i in range(len(p)):
+        for j in range(i + 1, len(p)):
+            gap = math.hypot(p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]) - 2 * bot.radius
+            if gap < -CONTACT_SLACK:
+                raise ValueError(f"poses[{i}] and poses[{j}]: the two bodies (radius {bot.radius} m) overlap by "
+                                 f"{-gap:.4g} m, more than 1 mm")
+
+
 def init_state(keys: jax.Array, n: int, poses, arena: Arena, num_sensors: int = FOOTBOT.num_sensors) -> SwarmState:
     """M robots at the start of a life: all nodes 0, at rest at `poses` in a fresh world.
 
     Args:
       keys: [M] the robots' noise-stream keys (typed keys or raw key data).
       poses: float[M, 3] (x, y, heading) (m, rad): Python or NumPy numbers (split exactly
-        into float32 pairs, as `robot.init_state`) or a JAX array.
+        into float32 pairs, as `robot.init_state`, and refused unless finite) or a JAX
+        array (taken as given). Where they may lie is `check_poses`'s, at a life's start.
     """
+    if not isinstance(poses, jax.Array):
+        _pose_rows(poses)
     world = dynamics2d.init(poses, arena)
     m = world.angle.shape[0]
+    if keys.shape[:1] != (m,):
+        raise ValueError(f"keys has shape {keys.shape}: give one key per robot ({m} poses)")
     keys = jax.random.key_data(keys) if jnp.issubdtype(keys.dtype, jax.dtypes.prng_key) else keys
     robots = State(nodes=jnp.zeros((m, n), jnp.uint8), pos=world.pos, pos_lo=world.pos_lo, heading=world.angle,
                    heading_lo=world.angle_lo, vel=jnp.zeros((m, 3), jnp.float32),
@@ -415,10 +456,18 @@ def init_life(keys: jax.Array, nets, arena: Arena, protocol: Protocol, bot: Foot
     keys: [M] the robots' life keys; nets: their networks (a leading M axis);
     initial_best, temperature: scalars shared by the robots (may be traced). `placed` is
     all True for listed poses; for random ones, False where a robot found no free pose."""
-    k_sim, k_adapt, k_coupling, k_pose = jax.vmap(adaptation.life_keys)(keys)
     m = keys.shape[0]
+    if m != protocol.robots:
+        raise ValueError(f"keys has shape {keys.shape}: give one life key per robot (protocol.robots = "
+                         f"{protocol.robots})")
+    if nets.inputs.shape[:1] != (m,):
+        raise ValueError(f"nets.inputs has shape {nets.inputs.shape}: give one network per robot, a leading "
+                         f"axis of {m}")
+    k_sim, k_adapt, k_coupling, k_pose = jax.vmap(adaptation.life_keys)(keys)
     if protocol.start_pose == "fixed":
         poses, placed = np.asarray(protocol.starts, np.float64), jnp.ones((m,), bool)
+        if not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(arena)):
+            check_poses(poses, arena, bot)  # (a traced arena: the grid's, whose config checked them)
     else:
         poses, placed = random_poses(k_pose, arena, bot)
     sim = init_state(k_sim, nets.inputs.shape[-2], poses, arena, bot.num_sensors)

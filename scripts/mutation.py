@@ -357,6 +357,10 @@ MUTANTS = [
      ["tests/test_validation.py::test_arena_and_network_entry_points_name_what_is_wrong"], None),
     ("network: save_network writes a batch", "bnjax/network.py", "if np.ndim(net.inputs) != 2:", "if False:",
      ["tests/test_validation.py::test_arena_and_network_entry_points_name_what_is_wrong"], None),
+    ("swarm: a life's fixed start poses unchecked", "bnjax/swarm.py", "            check_poses(poses, arena, bot)  #",
+     "            None  #", ["tests/test_validation.py::test_several_robots_entry_points_name_what_is_wrong"], None),
+    ("swarm: more keys than poses taken", "bnjax/swarm.py", "if keys.shape[:1] != (m,):", "if False:",
+     ["tests/test_validation.py::test_several_robots_entry_points_name_what_is_wrong"], None),
 ]
 
 

@@ -412,3 +412,54 @@ def test_update_keeps_its_vmapped_and_named_names():
     x = jnp.zeros((5, 40), jnp.uint8)
     assert jax.vmap(lambda v: bn.update(NET, v))(x).shape == (5, 40)
     assert bn.to_bnet(NET, names=[f"node_{i}" for i in range(40)]).splitlines()[1].startswith("node_0, ")
+
+
+def _two_robot_protocol(starts, robots=2):
+    from bnjax.protocol import Protocol
+
+    return Protocol(trials=2, ticks=10, physics="dynamics2d", robots=robots, starts=starts)
+
+
+SWARM_KEYS = jax.random.split(jax.random.key(0), 2)
+CLEAR = ((1.0, 0.9, 0.0), (1.0, -0.9, 0.0))
+
+
+@pytest.mark.parametrize("call,message", [
+    (lambda: bnjax.swarm.init_state(SWARM_KEYS, 30, [(math.nan, 0, 0), (1, 1, 0)], ARENA),
+     r"^poses\[0\] = \[nan, 0.0, 0.0\]: x, y and heading must be finite$"),
+    (lambda: bnjax.swarm.init_state(SWARM_KEYS, 30, [(1, 0.9), (1, -0.9)], ARENA),
+     r"^poses has shape \(2, 2\): give \[M, 3\] start poses \(x, y, heading\), M >= 1$"),
+    (lambda: bnjax.swarm.init_state(jax.random.split(jax.random.key(0), 3), 30, CLEAR, ARENA),
+     r"^keys has shape \(3,\): give one key per robot \(2 poses\)$"),
+    (lambda: bnjax.dynamics2d.init([(1, 0.9)], ARENA), r"^poses has shape \(1, 2\): give \[M, 3\] poses"),
+    (lambda: bnjax.dynamics2d.init([(1, 0.9, 0)], -1), r"^arena = -1: give the Arena or its number of boxes plus"),
+    (lambda: bnjax.swarm.init_life(SWARM_KEYS, NETS2, ARENA, _two_robot_protocol(((1, 0.9, 0), (1, 0.9, 0)))),
+     r"^poses\[0\] and poses\[1\]: the two bodies \(radius 0.085036758 m\) overlap by 0.1701 m, more than 1 mm$"),
+    (lambda: bnjax.swarm.init_life(SWARM_KEYS, NETS2, ARENA, _two_robot_protocol(((0, 0, 0), (1, 0.9, 0)))),
+     r"^poses\[0\]: pose \(0.0000, 0.0000\): the body overlaps box 4"),
+    (lambda: bnjax.swarm.init_life(SWARM_KEYS, NETS2, ARENA, _two_robot_protocol(CLEAR + ((-1, 0.9, 0),), 3)),
+     r"^keys has shape \(2,\): give one life key per robot \(protocol.robots = 3\)$"),
+    (lambda: bnjax.swarm.init_life(SWARM_KEYS, jax.tree.map(lambda a: a[:1], NETS2), ARENA, _two_robot_protocol(CLEAR)),
+     r"^nets.inputs has shape \(1, 30, 3\): give one network per robot, a leading axis of 2$"),
+    (lambda: _two_robot_protocol(((math.nan, 0.9, 0), (1, -0.9, 0))),
+     r"^starts\[0\] = \(nan, 0.9, 0\): must be \(x, y, heading\), three finite numbers \(m, m, rad\)$"),
+    (lambda: bnjax.Protocol(start=(0, 0)), r"^start = \(0, 0\): must be \(x, y, heading\), three finite numbers"),
+    (lambda: bnjax.Protocol(start=("a", 0, 0)), r"^start = \('a', 0, 0\): must be \(x, y, heading\)"),
+])
+def test_several_robots_entry_points_name_what_is_wrong(call, message):
+    """Each used to be taken (a NaN pose, more keys than poses, robots placed on top of
+    each other or inside a box, fewer life keys than protocol.robots) or to fail in a
+    reshape. `init_state` checks finiteness only: it also places robots where a run left
+    them, in contact (an export's last trial); a life's start is `init_life`'s to check."""
+    with pytest.raises(ValueError, match=message):
+        call()
+
+
+NETS2 = jax.vmap(lambda k: bn.random_network(k, 30, 0.5))(SWARM_KEYS)
+
+
+def test_robots_left_in_contact_may_be_placed_again_but_a_clear_start_lives():
+    touching = [(1.0, 0.9, 0.0), (1.0, 0.9 - 2 * 0.085036758 + 0.002, 0.0)]  # overlapping by 2 mm
+    assert bnjax.swarm.init_state(SWARM_KEYS, 30, touching, ARENA).world.pos.shape == (2, 2)
+    life, c0, placed = bnjax.swarm.init_life(SWARM_KEYS, NETS2, ARENA, _two_robot_protocol(CLEAR))
+    assert c0.shape == (2, 24) and bool(np.all(placed))
