@@ -287,9 +287,7 @@ class GridRun:
     """
 
     def __init__(self, exp: cfg.Experiment, mechanism=None):
-        if not isinstance(exp, cfg.Experiment):
-            raise TypeError(f"exp is a {type(exp).__name__}: give a validated bnjax.config.Experiment "
-                            f"(bnjax.load_config(path) or bnjax.config.from_dict(d))")
+        check_experiment(exp)
         if jax.config.jax_enable_x64:
             raise RuntimeError("jax_enable_x64 is on: JAX then draws different random networks from the same keys, "
                                "so the numbers would not be this experiment's; run bnjax with jax_enable_x64 off "
@@ -343,7 +341,11 @@ class GridRun:
         at its own trial count); yields (epochs done, robot-steps of the chunk, seconds)
         after each chunk (robot-steps of every process: the whole grid's). `stop_after`:
         stop once that many epochs are done."""
-        chunk = chunk_epochs or self.exp.chunk_epochs
+        for name, v, lo in (("chunk_epochs", chunk_epochs, 1), ("stop_after", stop_after, 1)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo):
+                raise ValueError(f"{name} = {v!r}: must be an integer >= {lo} (or None: "
+                                 f"{'the config run.chunk_epochs' if name == 'chunk_epochs' else 'every trial'})")
+        chunk = self.exp.chunk_epochs if chunk_epochs is None else int(chunk_epochs)
         end = self.trials if stop_after is None else min(stop_after, self.trials)
         while self.epoch < end:
             e = min(chunk, end - self.epoch)
@@ -461,6 +463,13 @@ def empty_history(program: Program, rows: int) -> dict[str, np.ndarray]:
     shape = (rows, e) if m == 1 else (rows, m, e)
     fields = HISTORY_FIELDS + (ARENA_FIELDS if m > 1 else ())
     return {k: np.full(shape if k in HISTORY_FIELDS else (rows, e), FILL[k], DTYPES[k]) for k in fields}
+
+
+def check_experiment(exp) -> None:
+    """TypeError unless `exp` is a validated `bnjax.config.Experiment`."""
+    if not isinstance(exp, cfg.Experiment):
+        raise TypeError(f"exp is a {type(exp).__name__}: give a validated bnjax.config.Experiment "
+                        f"(bnjax.load_config(path) or bnjax.config.from_dict(d))")
 
 
 def run_grid(exp: cfg.Experiment, chunk_epochs: int | None = None, mechanism=None) -> GridRun:

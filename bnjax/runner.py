@@ -20,7 +20,7 @@ from tqdm import tqdm
 from bnjax import config as cfg
 from bnjax import distributed, rundir
 from bnjax.checkpoint import Checkpoints, CheckpointError
-from bnjax.grid import GridRun
+from bnjax.grid import GridRun, check_experiment
 from bnjax.rundir import RunDirError
 
 #: Refuse a plan whose history and state need more than this fraction of the machine's memory.
@@ -105,6 +105,7 @@ class Run:
         Under `bnjax.distributed` every process calls this with its own config: they
         must agree on the fingerprint and the directory; process 0 creates, locks and
         writes the directory, the others wait for it (and share its error if it fails)."""
+        check_experiment(exp)
         check_plan(exp)
         _agree_on(exp, out)
         if not _primary():  # builds its share first: a refusal found there reaches every process

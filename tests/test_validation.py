@@ -463,3 +463,27 @@ def test_robots_left_in_contact_may_be_placed_again_but_a_clear_start_lives():
     assert bnjax.swarm.init_state(SWARM_KEYS, 30, touching, ARENA).world.pos.shape == (2, 2)
     life, c0, placed = bnjax.swarm.init_life(SWARM_KEYS, NETS2, ARENA, _two_robot_protocol(CLEAR))
     assert c0.shape == (2, 24) and bool(np.all(placed))
+
+
+@pytest.mark.parametrize("kw,message", [
+    ({"chunk_epochs": 0}, r"^chunk_epochs = 0: must be an integer >= 1 \(or None: the config run.chunk_epochs\)$"),
+    ({"chunk_epochs": -1}, r"^chunk_epochs = -1: must be an integer >= 1"),
+    ({"chunk_epochs": 1.5}, r"^chunk_epochs = 1.5: must be an integer >= 1"),
+    ({"stop_after": 0}, r"^stop_after = 0: must be an integer >= 1 \(or None: every trial\)$"),
+])
+def test_chunk_sizes_are_whole_epochs(kw, message):
+    """0 used to mean the config's chunk (falsy), -1 failed in MLIR, 1.5 in a slice."""
+    from bnjax import config
+
+    exp = config.from_dict({"experiment": {"preset": "paper", "replicas": 1}, "network": {"n": 30},
+                            "protocol": {"trials": 2, "ticks": 5}})
+    with pytest.raises(ValueError, match=message):
+        next(bnjax.GridRun(exp).chunks(**kw))
+
+
+def test_a_run_directory_is_made_from_an_experiment_only(tmp_path):
+    from bnjax import runner
+
+    with pytest.raises(TypeError, match=r"^exp is a dict: give a validated bnjax.config.Experiment"):
+        runner.Run.create({"experiment": {"preset": "paper"}}, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
