@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from bnjax import robot
 from bnjax.arena import Arena
@@ -123,7 +124,11 @@ def init_life_placed(key, net: BooleanNetwork, arena: Arena, protocol: Protocol,
                      initial_best=-math.inf, temperature=0.0) -> tuple[Life, jax.Array, jax.Array | None]:
     """`init_life`'s (Life, initial coupling) and, with random start poses, placed bool[]:
     whether the pose was found (`random_pose_found`; False: it overlaps an obstacle and the
-    caller must refuse it, as `grid.make_batch` does); None with a fixed pose."""
+    caller must refuse it, as `grid.make_batch` does); None with a fixed pose.
+
+    Concrete initial_best and temperature are checked as the config checks
+    protocol.initial_best (a finite number or -inf) and protocol.temperature (finite, >= 0)."""
+    _check_life_scalars(initial_best, temperature)
     k_sim, k_adapt, k_coupling, k_pose = life_keys(key)
     if protocol.start_pose == "fixed":
         pose, placed = protocol.start, None
@@ -131,6 +136,22 @@ def init_life_placed(key, net: BooleanNetwork, arena: Arena, protocol: Protocol,
         pose, placed = random_pose_found(k_pose, arena, bot)
     sim = robot.init_state(k_sim, net.inputs.shape[-2], pose, bot.num_sensors, protocol.physics, arena)
     return (*fresh_life(k_adapt, k_coupling, net, sim, protocol, bot, initial_best, temperature), placed)
+
+
+def _check_life_scalars(initial_best, temperature) -> None:
+    for name, v, ok, what in (
+            ("initial_best", initial_best, lambda x: math.isfinite(x) or x == -math.inf, "a finite number or -inf"),
+            ("temperature", temperature, lambda x: math.isfinite(x) and x >= 0, "a finite number >= 0")):
+        if isinstance(v, jax.core.Tracer) or np.ndim(v) != 0:
+            continue
+        if isinstance(v, bool) or not ok(float(v)):
+            raise ValueError(f"{name} = {v!r}: must be {what}")
+
+
+def check_epochs(epochs) -> None:
+    """ValueError unless `epochs` (trials a `live` scan runs, static) is an integer >= 0."""
+    if isinstance(epochs, bool) or not isinstance(epochs, (int, np.integer)) or epochs < 0:
+        raise ValueError(f"epochs = {epochs!r}: must be an integer >= 0 (trials to run)")
 
 
 def life_keys(key) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
@@ -240,7 +261,9 @@ def epoch(params: Params, life: Life, protocol: Protocol, bot: FootBot = FOOTBOT
 
 
 def live(params: Params, life: Life, protocol: Protocol, epochs: int, bot: FootBot = FOOTBOT):
-    """`epochs` trials as a `lax.scan`. Returns (life, Trial of [epochs] arrays)."""
+    """`epochs` trials as a `lax.scan` (epochs: an integer >= 0, static). Returns (life,
+    Trial of [epochs] arrays)."""
+    check_epochs(epochs)
     return jax.lax.scan(lambda lf, _: epoch(params, lf, protocol, bot), life, None, length=epochs)
 
 

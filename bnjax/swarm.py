@@ -456,6 +456,7 @@ def init_life(keys: jax.Array, nets, arena: Arena, protocol: Protocol, bot: Foot
     keys: [M] the robots' life keys; nets: their networks (a leading M axis);
     initial_best, temperature: scalars shared by the robots (may be traced). `placed` is
     all True for listed poses; for random ones, False where a robot found no free pose."""
+    adaptation._check_life_scalars(initial_best, temperature)
     m = keys.shape[0]
     if m != protocol.robots:
         raise ValueError(f"keys has shape {keys.shape}: give one life key per robot (protocol.robots = "
@@ -505,7 +506,9 @@ def epoch(params: Params, life: SwarmLife, protocol: Protocol, bot: FootBot = FO
 
 
 def live(params: Params, life: SwarmLife, protocol: Protocol, epochs: int, bot: FootBot = FOOTBOT):
-    """`epochs` trials as a `lax.scan`. Returns (SwarmLife, SwarmTrial of [epochs, ...])."""
+    """`epochs` trials as a `lax.scan` (an integer >= 0, static). Returns (SwarmLife,
+    SwarmTrial of [epochs, ...])."""
+    adaptation.check_epochs(epochs)
     return jax.lax.scan(lambda lf, _: epoch(params, lf, protocol, bot), life, None, length=epochs)
 
 

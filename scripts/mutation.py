@@ -361,6 +361,13 @@ MUTANTS = [
      "            None  #", ["tests/test_validation.py::test_several_robots_entry_points_name_what_is_wrong"], None),
     ("swarm: more keys than poses taken", "bnjax/swarm.py", "if keys.shape[:1] != (m,):", "if False:",
      ["tests/test_validation.py::test_several_robots_entry_points_name_what_is_wrong"], None),
+    ("grid: a chunk of 0 epochs means the config's", "bnjax/grid.py",
+     "chunk = self.exp.chunk_epochs if chunk_epochs is None else int(chunk_epochs)",
+     "chunk = chunk_epochs or self.exp.chunk_epochs\n        return", ["tests/test_validation.py::test_chunk_sizes_are_whole_epochs"],
+     None),
+    ("adaptation: a NaN initial best taken", "bnjax/adaptation.py", "lambda x: math.isfinite(x) or x == -math.inf",
+     "lambda x: not math.isinf(x) or x == -math.inf",
+     ["tests/test_validation.py::test_a_life_s_epochs_best_and_temperature_are_checked"], None),
 ]
 
 

@@ -487,3 +487,30 @@ def test_a_run_directory_is_made_from_an_experiment_only(tmp_path):
     with pytest.raises(TypeError, match=r"^exp is a dict: give a validated bnjax.config.Experiment"):
         runner.Run.create({"experiment": {"preset": "paper"}}, tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("call,message", [
+    (lambda lf, p, pr: bnjax.live(p, lf, pr, -1), r"^epochs = -1: must be an integer >= 0 \(trials to run\)$"),
+    (lambda lf, p, pr: bnjax.live(p, lf, pr, 1.5), r"^epochs = 1.5: must be an integer >= 0"),
+    (lambda lf, p, pr: bnjax.live_batch(*jax.tree.map(lambda a: a[None], (p, lf)), pr, -2),
+     r"^epochs = -2: must be an integer >= 0"),
+    (lambda lf, p, pr: bnjax.swarm.live(p, lf, pr, -1), r"^epochs = -1: must be an integer >= 0"),
+    (lambda lf, p, pr: bnjax.init_life(jax.random.key(0), NET, ARENA, pr, initial_best=math.nan),
+     r"^initial_best = nan: must be a finite number or -inf$"),
+    (lambda lf, p, pr: bnjax.init_life(jax.random.key(0), NET, ARENA, pr, initial_best=math.inf),
+     r"^initial_best = inf: must be a finite number or -inf$"),
+    (lambda lf, p, pr: bnjax.init_life(jax.random.key(0), NET, ARENA, pr, temperature=-1.0),
+     r"^temperature = -1.0: must be a finite number >= 0$"),
+    (lambda lf, p, pr: bnjax.swarm.init_life(SWARM_KEYS, NETS2, ARENA, _two_robot_protocol(CLEAR), temperature=math.nan),
+     r"^temperature = nan: must be a finite number >= 0$"),
+])
+def test_a_life_s_epochs_best_and_temperature_are_checked(call, message):
+    """A negative scan length failed in MLIR and 1.5 ran one trial; a NaN best refused
+    every candidate, and a negative temperature turned annealing's odds around."""
+    from bnjax.protocol import Protocol
+
+    pr = Protocol(trials=2, ticks=5)
+    life, c0 = bnjax.init_life(jax.random.key(0), NET, ARENA, pr)
+    with pytest.raises(ValueError, match=message):
+        call(life, robot.make_params(NET, ARENA, c0), pr)
+    assert bnjax.live(robot.make_params(NET, ARENA, c0), life, pr, 0)[1].fitness.shape == (0,)
