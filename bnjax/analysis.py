@@ -413,9 +413,11 @@ def clamped_nodes(coupling: jax.Array, n: int) -> jax.Array:
     """bool[n]: the nodes some sensor overwrites every tick (coupling int32[S], each in
     [0, n): checked where coupling is concrete)."""
     coupling = jnp.asarray(coupling)
-    if coupling.size and _is_concrete(coupling) and not 0 <= int(jnp.min(coupling)) <= int(jnp.max(coupling)) < n:
-        raise ValueError(f"coupling maps a sensor to node {int(jnp.max(coupling)) if int(jnp.min(coupling)) >= 0 else int(jnp.min(coupling))}; "
-                         f"nodes are 0..{n - 1}")
+    if coupling.size and _is_concrete(coupling):
+        c = np.asarray(coupling)
+        bad = c[(c < 0) | (c >= n)]
+        if bad.size:
+            raise ValueError(f"coupling maps a sensor to node {int(bad[0])}; nodes are 0..{n - 1}")
     return jnp.zeros((n,), bool).at[coupling].set(True)
 
 
