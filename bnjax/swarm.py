@@ -512,5 +512,5 @@ def live(params: Params, life: SwarmLife, protocol: Protocol, epochs: int, bot: 
     return jax.lax.scan(lambda lf, _: epoch(params, lf, protocol, bot), life, None, length=epochs)
 
 
-__all__ = ["SwarmLife", "SwarmState", "SwarmTrial", "Tick", "decide", "epoch", "init_life",
+__all__ = ["SwarmLife", "SwarmState", "SwarmTrial", "Tick", "check_poses", "decide", "epoch", "init_life",
            "init_state", "live", "measures", "random_poses", "readings", "robot_hits", "robots_hits", "rollout", "trial_params"]
