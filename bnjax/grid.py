@@ -321,6 +321,13 @@ class GridRun:
     def trials(self) -> int:
         return max(b.trials for b in self.batches)
 
+    def robot_steps_at(self, epoch: int) -> int:
+        """Robot-steps of the whole grid (every process's rows) once `epoch` epochs are
+        done: each program's rows x robots x ticks, for each of its trials up to `epoch`
+        (the sum of what `chunks` yields up to there)."""
+        return sum(min(int(epoch), b.trials) * b.total * b.program.robots * b.program.protocol.ticks
+                   for b in self.batches)
+
     def chunk_fn(self, program: Program, epochs: int):
         """The jitted chunk of `epochs` epochs of a program, each device on its own rows,
         in cache-sized blocks of rows (`run.block_robots`, `bnjax.blocks`)."""

@@ -229,7 +229,9 @@ class Run:
         cpu0 = meta.get("cpu_s")
         c_start, s_start = time.process_time(), rundir.steal_s()
         steal0 = meta.get("steal_s") if s_start is not None else None
-        done_steps = meta.get("robot_steps_done", 0) if g.epoch else 0
+        # from the checkpoint's epoch, not the metadata: a stop that lands after a chunk's
+        # checkpoint is written but before its metadata is leaves the metadata a chunk behind
+        done_steps = g.robot_steps_at(g.epoch)
         first = True
         try:
             for epoch, steps, dt in g.chunks(stop_after=stop_after):

@@ -285,9 +285,10 @@ MUTANTS = [
     # the run's own record: robot-steps (what the time goals divide by), session times,
     # checkpoint fallback and a finished run's end time
     ("runner: a resumed run counts its robot-steps from 0", "bnjax/runner.py",
-     'done_steps = meta.get("robot_steps_done", 0) if g.epoch else 0', "done_steps = 0",
+     "done_steps = g.robot_steps_at(g.epoch)", "done_steps = 0",
      ["tests/test_cli.py::test_sigkill_then_resume_is_bit_identical",
-      "tests/test_rundir.py::test_signals_stop_cleanly_and_resume_finishes"], None),
+      "tests/test_rundir.py::test_signals_stop_cleanly_and_resume_finishes",
+      "tests/test_rundir.py::test_a_stop_between_checkpoint_and_metadata_still_counts_every_robot_step"], None),
     ("grid: a chunk counts a cell's robot-steps past its trials", "bnjax/grid.py",
      "steps += eb * b.total * b.program.robots", "steps += e * b.total * b.program.robots",
      ["tests/test_grid.py::test_trials_axis_pads_history"], None),

@@ -573,6 +573,35 @@ def test_a_swallowed_signal_still_stops_at_the_next_checkpoint(tmp_path):
         run.close()
 
 
+def test_a_stop_between_checkpoint_and_metadata_still_counts_every_robot_step(tmp_path):
+    """A signal that lands after a chunk's checkpoint is written but before its metadata
+    is (seen in CI: a SIGTERM resume counted 3120 of 3200 robot-steps) leaves the metadata
+    a chunk behind the checkpoint. The resume counts from the checkpoint's epoch, so the
+    finished run's robot_steps_done is still the plan's. Emulated here: stopped at epoch 2
+    of 6, the metadata then set back to epoch 1's."""
+    from bnjax.runner import Run
+
+    exp = cfg.load(_config(tmp_path))
+    run = Run.create(exp, tmp_path / "r")
+    try:
+        run.execute(progress=False, stop_after=2)
+    finally:
+        run.close()
+    meta_path = tmp_path / "r" / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    assert meta["robot_steps_done"] == 2 * 80 and meta["epochs_done"] == 2  # 2 cells x 40 ticks an epoch
+    meta.update(robot_steps_done=80, epochs_done=1)
+    meta_path.write_text(json.dumps(meta))
+    run = Run.open(tmp_path / "r")
+    try:
+        assert run.epoch == 2 and run.grid.robot_steps_at(2) == 160 and run.grid.robot_steps_at(99) == 480
+        run.execute(progress=False)
+    finally:
+        run.close()
+    meta = json.loads(meta_path.read_text())
+    assert meta["status"] == "finished" and meta["robot_steps_done"] == meta["robot_steps_total"] == 480
+
+
 @pytest.mark.parametrize("names, kept", [
     (("ConfigError", "ValueError", "Exception", "BaseException", "object"), False),
     (("MyConfigError", "ConfigError", "ValueError", "Exception", "BaseException", "object"), False),
