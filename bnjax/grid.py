@@ -324,7 +324,7 @@ class GridRun:
     def robot_steps_at(self, epoch: int) -> int:
         """Robot-steps of the whole grid (every process's rows) once `epoch` epochs are
         done: each program's rows x robots x ticks, for each of its trials up to `epoch`
-        (the sum of what `chunks` yields up to there)."""
+        (`chunks` yields the difference a chunk makes)."""
         return sum(min(int(epoch), b.trials) * b.total * b.program.robots * b.program.protocol.ticks
                    for b in self.batches)
 
@@ -357,7 +357,7 @@ class GridRun:
         while self.epoch < end:
             e = min(chunk, end - self.epoch)
             t0 = time.perf_counter()
-            steps = 0
+            steps = self.robot_steps_at(self.epoch + e) - self.robot_steps_at(self.epoch)
             for b in self.batches:
                 if self.epoch >= b.trials:
                     continue
@@ -367,7 +367,6 @@ class GridRun:
                 for k in b.history:
                     x = np.asarray(getattr(h, k))[:b.held]
                     b.history[k][..., self.epoch:self.epoch + eb] = np.moveaxis(x, 1, -1)  # [rows, (M,) epochs]
-                steps += eb * b.total * b.program.robots * b.program.protocol.ticks
             self.epoch += e
             yield self.epoch, steps, time.perf_counter() - t0
 
